@@ -1,0 +1,21 @@
+"""holopose: 3D pose of a micro-encoded pseudo-periodic pattern from off-axis digital holograms.
+
+Public entry points: :class:`SetUp`, :class:`Pose`, :class:`Field`, :func:`demodulate`,
+:func:`propagate`, :func:`reconstruct`, :func:`simulate_hologram`, :func:`simulate_batch`.
+"""
+from holopose.optics import (CameraModel, Field, NoCarrierError, PatternSpec, SetUp, demodulate,
+                             detect_carrier, propagate, reconstruct)
+from holopose.pattern import Pose
+
+__version__ = "0.1.0"
+
+__all__ = ["SetUp", "CameraModel", "PatternSpec", "Pose", "Field", "NoCarrierError",
+           "demodulate", "detect_carrier", "propagate", "reconstruct", "simulate_hologram",
+           "simulate_batch", "__version__"]
+
+
+def __getattr__(name: str):  # lazy: keep `import holopose` light
+    if name in ("simulate_hologram", "simulate_batch"):
+        from holopose import simulate
+        return getattr(simulate, name)
+    raise AttributeError(f"module 'holopose' has no attribute {name!r}")

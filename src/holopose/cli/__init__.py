@@ -1,0 +1,1 @@
+"""The holopose command line (a thin shell over the library)."""

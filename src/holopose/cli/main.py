@@ -1,0 +1,331 @@
+"""`holopose` command line: info, reconstruct, simulate, merge, demo, bench."""
+from __future__ import annotations
+
+import functools
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any, Callable
+
+import click
+import numpy as np
+
+from holopose import __version__
+
+
+def _load_setup(path: str | None, shape: tuple[int, int] | None = None):
+    from holopose.optics.setup import SetUp
+    setup = SetUp.from_toml(path) if path else SetUp.default()
+    if shape is not None and tuple(shape) != setup.shape:
+        setup = setup.replace(shape=tuple(int(s) for s in shape))
+    return setup
+
+
+def _emit(as_json: bool, record: dict[str, Any], text: str) -> None:
+    if as_json:
+        click.echo(json.dumps(record, indent=None, default=float))
+    else:
+        click.echo(text)
+
+
+def _friendly(fn: Callable) -> Callable:
+    """Turn library errors into one clear line and exit code 1 (JSON with --json)."""
+    @functools.wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return fn(*args, **kwargs)
+        except (ValueError, TypeError, FileNotFoundError, FileExistsError, OSError) as exc:
+            if kwargs.get("as_json"):
+                click.echo(json.dumps({"error": str(exc), "type": type(exc).__name__}))
+                sys.exit(1)
+            raise click.ClickException(str(exc)) from exc
+    return wrapper
+
+
+_json_opt = click.option("--json", "as_json", is_flag=True, help="Machine-readable output.")
+_setup_opt = click.option("--setup", "setup_path", type=click.Path(dir_okay=False),
+                          default=None, help="Set-up TOML (default: the reference set-up).")
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="holopose")
+def cli() -> None:
+    """holopose: 3D pose of a megarena pattern from off-axis digital holograms.
+
+    Lengths are object-space micrometres, angles radians. Every command takes --setup
+    FILE.toml (default: the 10x reference set-up) and --json for machine-readable output.
+    """
+
+
+# ------------------------------------------------------------------------------------ info
+@cli.command()
+@click.argument("file", type=click.Path(dir_okay=False))
+@click.option("--page", type=int, default=0, show_default=True, help="Page of a TIFF stack.")
+@_setup_opt
+@_json_opt
+@_friendly
+def info(file: str, page: int, setup_path: str | None, as_json: bool) -> None:
+    """Shape, dtype, statistics and the detected off-axis carrier of a hologram FILE."""
+    from holopose.io import read_image
+    from holopose.optics import NoCarrierError, detect_carrier
+    img = read_image(file, page=page)
+    setup = _load_setup(setup_path)
+    arr = img.astype(np.float64)
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{file} contains NaN or infinite values")
+    max_dn = np.iinfo(img.dtype).max if img.dtype.kind in "ui" else None
+    sat = float((img >= max_dn).mean() * 100) if max_dn is not None else None
+    rec: dict[str, Any] = {
+        "file": file, "shape": list(img.shape), "dtype": str(img.dtype),
+        "min": float(arr.min()), "max": float(arr.max()), "mean": float(arr.mean()),
+        "std": float(arr.std()), "p1": float(np.percentile(arr, 1)),
+        "p99": float(np.percentile(arr, 99)), "saturated_percent": sat}
+    try:
+        peak = detect_carrier(img, setup)
+        rec["carrier"] = {"fx_cpp": peak.fx, "fy_cpp": peak.fy,
+                          "magnitude_cpp": math.hypot(peak.fx, peak.fy),
+                          "fringe_period_px": peak.fringe_period_px,
+                          "angle_deg": math.degrees(math.atan2(peak.fy, peak.fx)),
+                          "peak_to_median": peak.ratio}
+        ctext = (f"carrier   (fx, fy) = ({peak.fx:+.5f}, {peak.fy:+.5f}) cycles/px, "
+                 f"|f| = {math.hypot(peak.fx, peak.fy):.4f}, fringe {peak.fringe_period_px:.3f}"
+                 f" px, {peak.ratio:.0f}x the median spectrum")
+    except NoCarrierError as exc:
+        rec["carrier"] = None
+        rec["carrier_error"] = str(exc)
+        ctext = f"carrier   none: {exc}"
+    sat_text = "n/a" if sat is None else f"{sat:.3f} %"
+    _emit(as_json, rec,
+          f"{file}\nshape     {img.shape[0]} x {img.shape[1]} (rows x cols), {img.dtype}\n"
+          f"values    min {rec['min']:g}, max {rec['max']:g}, mean {rec['mean']:.2f}, "
+          f"std {rec['std']:.2f}, p1-p99 {rec['p1']:g}-{rec['p99']:g}\n"
+          f"saturated {sat_text}\n{ctext}")
+
+
+# ----------------------------------------------------------------------------- reconstruct
+def _to_uint8(x: np.ndarray, lo: float | None = None, hi: float | None = None) -> np.ndarray:
+    lo = float(np.percentile(x, 0.5)) if lo is None else lo
+    hi = float(np.percentile(x, 99.5)) if hi is None else hi
+    if hi <= lo:
+        hi = lo + 1.0
+    return np.clip((x - lo) / (hi - lo) * 255.0 + 0.5, 0, 255).astype(np.uint8)
+
+
+@cli.command()
+@click.argument("file", type=click.Path(dir_okay=False))
+@click.option("--z-um", type=float, required=True, help="Refocus distance Z, um.")
+@click.option("--out", type=click.Path(dir_okay=False), required=True,
+              help="recon.png (amplitude, plus recon_phase.png), .npz (complex field), .npy "
+                   "or .tif (amplitude and phase pages).")
+@click.option("--crop", type=int, default=None, help="Crop the spectrum to CROP x CROP.")
+@click.option("--remove-tilt", is_flag=True, help="Remove the best-fit phase ramp.")
+@click.option("--page", type=int, default=0, show_default=True)
+@_setup_opt
+@_json_opt
+@_friendly
+def reconstruct(file: str, z_um: float, out: str, crop: int | None, remove_tilt: bool,
+                page: int, setup_path: str | None, as_json: bool) -> None:
+    """Demodulate hologram FILE and refocus it by --z-um; write the field to --out."""
+    import holopose
+    from holopose.io import read_image, write_image
+    from holopose.io.writers import atomic_path
+    out_path = Path(out)
+    suffix = out_path.suffix.lower()
+    if suffix not in (".png", ".npz", ".npy", ".tif", ".tiff"):
+        raise ValueError(f"--out must end in .png, .npz, .npy or .tif, got {out!r}")
+    img = read_image(file, page=page)
+    setup = _load_setup(setup_path, img.shape)
+    field = holopose.demodulate(img, setup, crop=crop, remove_tilt=remove_tilt)
+    field = holopose.propagate(field, z_um, setup)
+    values = field.numpy()
+    amp, phase = np.abs(values), np.angle(values)
+    written = [str(out_path)]
+    if suffix == ".png":
+        write_image(out_path, _to_uint8(amp))
+        phase_path = out_path.with_name(out_path.stem + "_phase.png")
+        write_image(phase_path, _to_uint8(phase, -math.pi, math.pi))
+        written.append(str(phase_path))
+    elif suffix == ".npz":
+        with atomic_path(out_path) as tmp:
+            with open(tmp, "wb") as fh:
+                np.savez_compressed(fh, field=values, pixel_um=field.pixel_um, z_um=z_um,
+                                    carrier_cpp=np.asarray(field.carrier_cpp),
+                                    wavelength_um=setup.wavelength_um)
+    elif suffix == ".npy":
+        write_image(out_path, values)
+    else:
+        write_image(out_path, np.stack([amp, phase]).astype(np.float32))
+    rec = {"file": file, "z_um": z_um, "out": written, "shape": list(values.shape),
+           "pixel_um": field.pixel_um, "carrier_cpp": list(field.carrier_cpp or ())}
+    _emit(as_json, rec, f"refocused {file} by Z = {z_um:g} um -> {', '.join(written)} "
+                        f"({values.shape[0]} x {values.shape[1]}, {field.pixel_um:.4f} um/px)")
+
+
+# -------------------------------------------------------------------------------- simulate
+def _parse_pose(text: str):
+    from holopose.pattern.frame import Pose
+    parts = [p.strip() for p in text.split(",")]
+    if len(parts) not in (4, 6):
+        raise ValueError(f"--pose takes x,y,z,alpha (um, um, um, rad) or "
+                         f"x,y,z,alpha,beta,gamma, got {text!r}")
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        raise ValueError(f"--pose values must be numbers, got {text!r}") from None
+    names = ["x_um", "y_um", "z_um", "alpha_rad", "beta_rad", "gamma_rad"]
+    return Pose(**dict(zip(names, values)))
+
+
+def _parse_range(text: str) -> tuple[float, float]:
+    try:
+        a, b = (float(v) for v in text.split(":"))
+    except ValueError:
+        raise ValueError(f"--z-um takes A:B (um), got {text!r}") from None
+    if a > b:
+        raise ValueError(f"--z-um A:B needs A <= B, got {text!r}")
+    return a, b
+
+
+def _parse_shard(text: str | None) -> tuple[int, int] | None:
+    if text is None:
+        return None
+    try:
+        i, n = (int(v) for v in text.split("/"))
+    except ValueError:
+        raise ValueError(f"--shard takes i/n (e.g. 0/4), got {text!r}") from None
+    if not (n >= 1 and 0 <= i < n):
+        raise ValueError(f"--shard i/n needs 0 <= i < n, got {text!r}")
+    return i, n
+
+
+@cli.command()
+@click.option("--out", type=click.Path(dir_okay=False), required=True,
+              help="f.tif/.png/.npy for one hologram (plus f.json), f.h5 for a dataset.")
+@click.option("--pose", "pose_text", default=None, help="One hologram: x,y,z,alpha[,beta,gamma].")
+@click.option("--z-um", "z_range", default=None, help="Dataset: Z range A:B, um.")
+@click.option("--n", type=int, default=None, help="Dataset: number of holograms.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--preset", type=click.Choice(["paper-full", "paper-train", "paper-val",
+                                             "paper-test"]), default=None,
+              help="A paper dataset (see README for sizes).")
+@click.option("--crop", type=int, default=None, help="Store only the centred CROP x CROP window.")
+@click.option("--alpha-rad", type=float, default=None, help="Fixed in-plane angle (dataset).")
+@click.option("--alpha-max-rad", type=float, default=0.07, show_default=True,
+              help="Uniform |alpha| bound when --alpha-rad is not given.")
+@click.option("--shard", "shard_text", default=None, help="Write shard i/n of the dataset.")
+@click.option("--no-noise", is_flag=True, help="No shot/read noise.")
+@click.option("--overwrite", is_flag=True)
+@click.option("--device", default=None, help="torch device (cpu, cuda).")
+@_setup_opt
+@_json_opt
+@_friendly
+def simulate(out: str, pose_text: str | None, z_range: str | None, n: int | None, seed: int,
+             preset: str | None, crop: int | None, alpha_rad: float | None,
+             alpha_max_rad: float, shard_text: str | None, no_noise: bool, overwrite: bool,
+             device: str | None, setup_path: str | None, as_json: bool) -> None:
+    """Simulate one hologram (--pose) or a dataset (--z-um A:B --n N, or --preset)."""
+    from holopose.io import write_image
+    from holopose.optics.setup import atomic_write_bytes
+    setup = _load_setup(setup_path)
+    out_path = Path(out)
+    if pose_text is not None:
+        if z_range or n or preset or shard_text:
+            raise ValueError("--pose makes one hologram; do not combine it with --z-um, --n, "
+                             "--preset or --shard")
+        pose = _parse_pose(pose_text)
+        if out_path.suffix.lower() not in (".tif", ".tiff", ".png", ".npy"):
+            raise ValueError(f"one hologram is written as .tif, .png or .npy, got {out!r}")
+        if out_path.exists() and not overwrite:
+            raise FileExistsError(f"{out_path} exists; pass --overwrite")
+        from holopose.simulate import simulate_hologram
+        holo = simulate_hologram(setup, pose, seed=seed, noise=not no_noise)
+        side = out_path.with_suffix(".json")
+        meta = {"pose": pose.to_dict(), "seed": seed, "noise": not no_noise,
+                "setup": setup.to_dict(), "units": "um, rad", "holopose_version": __version__}
+        write_image(out_path, holo)
+        atomic_write_bytes(side, json.dumps(meta, indent=2).encode())
+        _emit(as_json, {"out": str(out_path), "json": str(side), **meta},
+              f"wrote {out_path} ({holo.shape[0]} x {holo.shape[1]} {holo.dtype}, mean "
+              f"{holo.mean():.1f} DN) and {side}")
+        return
+    from holopose.simulate.dataset import DatasetSpec, preset as get_preset, write_dataset
+    if out_path.suffix.lower() not in (".h5", ".hdf5"):
+        raise ValueError(f"a dataset is written as .h5, got {out!r}")
+    if preset:
+        if z_range or n:
+            raise ValueError("--preset fixes Z and N; do not give --z-um or --n")
+        spec = get_preset(preset, crop=crop)
+    else:
+        if z_range is None or n is None:
+            raise ValueError("a dataset needs --z-um A:B and --n N (or --preset NAME); one "
+                             "hologram needs --pose x,y,z,alpha")
+        spec = DatasetSpec(n, _parse_range(z_range), seed=seed, crop=crop, alpha_rad=alpha_rad,
+                           alpha_max_rad=alpha_max_rad, noise=not no_noise)
+    path = write_dataset(out_path, setup, spec, shard=_parse_shard(shard_text),
+                         progress=not as_json, overwrite=overwrite, device=device)
+    from holopose.simulate.dataset import read_dataset_info
+    summary = read_dataset_info(path)
+    summary.pop("setup")
+    _emit(as_json, {"out": str(path), **summary},
+          f"wrote {path}: {summary['n']} holograms {summary['shape']}, Z in {summary['z_um']}")
+
+
+@cli.command()
+@click.argument("out", type=click.Path(dir_okay=False))
+@click.argument("shards", nargs=-1, type=click.Path(dir_okay=False), required=True)
+@click.option("--overwrite", is_flag=True)
+@_json_opt
+@_friendly
+def merge(out: str, shards: tuple[str, ...], overwrite: bool, as_json: bool) -> None:
+    """Merge dataset shards (from `simulate --shard i/n`) into OUT."""
+    from holopose.simulate.dataset import merge_shards, read_dataset_info
+    path = merge_shards(out, shards, overwrite=overwrite)
+    summary = read_dataset_info(path)
+    summary.pop("setup")
+    _emit(as_json, {"out": str(path), **summary},
+          f"merged {len(shards)} shard(s) into {path}: {summary['n']} holograms")
+
+
+# ------------------------------------------------------------------------------------ demo
+@cli.command()
+@click.option("--out", type=click.Path(file_okay=False), default="demo-out", show_default=True)
+@click.option("--frames", type=int, default=8, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+@_json_opt
+@_friendly
+def demo(out: str, frames: int, seed: int, as_json: bool) -> None:
+    """First demo: simulate a short trajectory, refocus each frame, write PNGs and a CSV."""
+    from holopose.demo import run_demo
+    rec = run_demo(out, frames=frames, seed=seed, progress=not as_json)
+    _emit(as_json, rec, rec["summary"])
+
+
+# ----------------------------------------------------------------------------------- bench
+@cli.group()
+def bench() -> None:
+    """Benchmarks (medians; see benchmarks/)."""
+
+
+@bench.command("simulate")
+@click.option("--size", type=int, default=1024, show_default=True)
+@click.option("--repeats", type=int, default=7, show_default=True)
+@click.option("--device", default="cpu", show_default=True)
+@_json_opt
+@_friendly
+def bench_simulate_cmd(size: int, repeats: int, device: str, as_json: bool) -> None:
+    """Simulated (SIZE x SIZE) holograms per second."""
+    from holopose.bench import bench_simulate
+    rec = bench_simulate(size=size, repeats=repeats, device=device)
+    _emit(as_json, rec, f"simulate {size}x{size} on {device} ({rec['threads']} threads): "
+                        f"{rec['median_s_per_hologram'] * 1e3:.0f} ms/hologram (median of "
+                        f"{repeats}), {rec['holograms_per_s']:.2f} holograms/s, "
+                        f"= {rec['ratio_to_fft2']:.0f} x one complex FFT2")
+
+
+def main() -> None:
+    cli()
+
+
+if __name__ == "__main__":
+    main()

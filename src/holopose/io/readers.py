@@ -1,0 +1,156 @@
+"""Image readers: TIFF (8/12/16-bit, LZW, multi-page), PNG, BMP, NumPy .npy, Koala .bin."""
+from __future__ import annotations
+
+import os
+import struct
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["read_image", "read_stack", "read_koala_bin", "KoalaImage", "SUPPORTED_READ"]
+
+SUPPORTED_READ = (".tif", ".tiff", ".png", ".bmp", ".npy", ".bin")
+_KOALA_HEADER = struct.Struct("<BBiiiffB")  # 23 bytes; endianness fixed after byte 1 is read
+
+
+@dataclass(frozen=True)
+class KoalaImage:
+    """A Lyncee-Tec Koala .bin float image.
+
+    Attributes:
+        data: float32 (H, W).
+        pixel_um: pixel size from the header, um (stored in metres in the file).
+        height_conversion: the header's height-conversion factor (e.g. m per rad of phase).
+        unit_code: the header's unit code.
+        version: file-format version byte.
+    """
+
+    data: np.ndarray
+    pixel_um: float
+    height_conversion: float
+    unit_code: int
+    version: int
+
+
+def _check_path(path: str | os.PathLike[str]) -> Path:
+    p = Path(path)
+    if not p.exists():
+        raise FileNotFoundError(f"no such file: {p}")
+    if not p.is_file():
+        raise ValueError(f"not a regular file: {p}")
+    if p.stat().st_size == 0:
+        raise ValueError(f"{p} is empty (0 bytes)")
+    return p
+
+
+def read_koala_bin(path: str | os.PathLike[str]) -> KoalaImage:
+    """Read a Koala .bin image (23-byte header: version u1, endianness u1, header size i4,
+    width i4, height i4, pixel size f4 [m], height conversion f4, unit code u1; then float32
+    pixels row by row)."""
+    p = _check_path(path)
+    raw = p.read_bytes()
+    if len(raw) < _KOALA_HEADER.size:
+        raise ValueError(f"{p} is truncated: {len(raw)} bytes, a Koala .bin header alone is "
+                         f"{_KOALA_HEADER.size}")
+    version, endian = raw[0], raw[1]
+    if endian not in (0, 1):
+        raise ValueError(f"{p}: endianness byte must be 0 (little) or 1 (big), got {endian}; "
+                         f"not a Koala .bin file?")
+    order = "<" if endian == 0 else ">"
+    _, _, header_size, width, height, pixel_m, hconv, unit = struct.unpack(
+        order + "BBiiiffB", raw[:_KOALA_HEADER.size])
+    if header_size < _KOALA_HEADER.size or width <= 0 or height <= 0:
+        raise ValueError(f"{p}: implausible Koala header (header size {header_size}, "
+                         f"{width} x {height})")
+    need = header_size + 4 * width * height
+    if len(raw) < need:
+        raise ValueError(f"{p} is truncated: {len(raw)} bytes, the header announces "
+                         f"{width} x {height} float32 pixels = {need} bytes")
+    data = np.frombuffer(raw, dtype=order + "f4", count=width * height, offset=header_size)
+    return KoalaImage(data.reshape(height, width).astype(np.float32), float(pixel_m) * 1e6,
+                      float(hconv), int(unit), int(version))
+
+
+def _read_tiff(p: Path, page: int | None) -> np.ndarray:
+    import tifffile
+    try:
+        with tifffile.TiffFile(p) as tif:
+            if page is None:
+                return tif.asarray()
+            if not 0 <= page < len(tif.pages):
+                raise ValueError(f"{p} has {len(tif.pages)} page(s); page {page} does not exist")
+            return tif.pages[page].asarray()
+    except ValueError:
+        raise
+    except Exception as exc:  # tifffile raises several types for corrupt files
+        raise ValueError(f"cannot read {p} as TIFF ({type(exc).__name__}: {exc}); truncated or "
+                         f"not a TIFF file?") from exc
+
+
+def _read_pillow(p: Path) -> np.ndarray:
+    from PIL import Image, UnidentifiedImageError
+    try:
+        with Image.open(p) as im:
+            im.load()
+            if im.mode in ("RGB", "RGBA", "P", "LA"):
+                im = im.convert("L")
+            return np.asarray(im)
+    except (UnidentifiedImageError, OSError, SyntaxError) as exc:
+        raise ValueError(f"cannot read {p} ({exc}); truncated or not a {p.suffix} file?") from exc
+
+
+def read_stack(path: str | os.PathLike[str]) -> np.ndarray:
+    """Read every frame of a file as an array (N, H, W) (N = 1 for single images)."""
+    p = _check_path(path)
+    suffix = p.suffix.lower()
+    if suffix in (".tif", ".tiff"):
+        arr = _read_tiff(p, None)
+    elif suffix == ".npy":
+        arr = _read_npy(p)
+    else:
+        arr = read_image(p)
+    if arr.ndim == 2:
+        arr = arr[None]
+    if arr.ndim != 3:
+        raise ValueError(f"{p}: expected a grey image or a stack of them, got shape {arr.shape}")
+    return arr
+
+
+def _read_npy(p: Path) -> np.ndarray:
+    try:
+        return np.load(p, allow_pickle=False)
+    except ValueError as exc:
+        raise ValueError(f"cannot read {p} as .npy ({exc}); object arrays are refused") from exc
+    except (OSError, EOFError) as exc:
+        raise ValueError(f"cannot read {p} as .npy ({exc}); truncated?") from exc
+
+
+def read_image(path: str | os.PathLike[str], *, page: int | None = 0) -> np.ndarray:
+    """Read one grey-level frame (H, W) as stored (uint8, uint16, float32, ...).
+
+    Args:
+        path: .tif/.tiff (8/12/16-bit, LZW or not; ``page`` picks a page of a stack), .png,
+            .bmp, .npy (never unpickled) or Koala .bin (float32 data; see
+            :func:`read_koala_bin` for its pixel size).
+        page: page of a multi-page TIFF (default the first).
+    """
+    p = _check_path(path)
+    suffix = p.suffix.lower()
+    if suffix in (".tif", ".tiff"):
+        arr = _read_tiff(p, page)
+    elif suffix in (".png", ".bmp"):
+        arr = _read_pillow(p)
+    elif suffix == ".npy":
+        arr = _read_npy(p)
+    elif suffix == ".bin":
+        arr = read_koala_bin(p).data
+    else:
+        raise ValueError(f"unsupported file type {suffix!r} for {p}; expected one of "
+                         f"{', '.join(SUPPORTED_READ)}")
+    if arr.ndim == 3 and arr.shape[-1] in (3, 4) and suffix in (".tif", ".tiff"):
+        arr = arr[..., :3].mean(axis=-1).astype(np.float32)
+    if arr.ndim != 2:
+        raise ValueError(f"{p}: expected one grey image (H, W), got shape {arr.shape}"
+                         + ("; use read_stack for stacks" if arr.ndim == 3 else ""))
+    return arr

@@ -1,0 +1,232 @@
+"""Off-axis demodulation: carrier detection, side-band filtering, re-centring, compensation."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+
+from holopose.optics._checks import as_real_image
+from holopose.optics.field import Field
+from holopose.optics.phase import remove_tilt as _remove_tilt
+from holopose.optics.setup import SetUp
+
+__all__ = ["CarrierPeak", "NoCarrierError", "detect_carrier", "sideband_filter", "demodulate"]
+
+
+class NoCarrierError(ValueError):
+    """No off-axis carrier stands out of the hologram spectrum."""
+
+
+@dataclass(frozen=True)
+class CarrierPeak:
+    """A detected carrier.
+
+    Attributes:
+        fx, fy: sub-pixel carrier frequency, cycles/pixel.
+        ratio: peak amplitude over the median amplitude of the searched spectrum.
+    """
+
+    fx: float
+    fy: float
+    ratio: float
+
+    @property
+    def cpp(self) -> tuple[float, float]:
+        return (self.fx, self.fy)
+
+    @property
+    def fringe_period_px(self) -> float:
+        return 1.0 / math.hypot(self.fx, self.fy)
+
+
+def _hann2d(h: int, w: int, device: torch.device) -> torch.Tensor:
+    return (torch.hann_window(h, periodic=False, device=device).unsqueeze(1)
+            * torch.hann_window(w, periodic=False, device=device).unsqueeze(0))
+
+
+def _dtft_grid(img: torch.Tensor, fxs: torch.Tensor, fys: torch.Tensor) -> torch.Tensor:
+    """|sum img(v, u) exp(-i 2 pi (fx u + fy v))| for all fx in fxs, fy in fys -> (len fy, len fx)."""
+    h, w = img.shape
+    u = torch.arange(w, dtype=torch.float64, device=img.device)
+    v = torch.arange(h, dtype=torch.float64, device=img.device)
+    ex = torch.polar(torch.ones(w, len(fxs), dtype=torch.float64, device=img.device),
+                     -2 * math.pi * u[:, None] * fxs[None, :])
+    ey = torch.polar(torch.ones(len(fys), h, dtype=torch.float64, device=img.device),
+                     -2 * math.pi * fys[:, None] * v[None, :])
+    return (ey @ img.to(torch.complex128) @ ex).abs()
+
+
+def detect_carrier(hologram: Any, setup: SetUp | None = None, *, min_ratio: float = 20.0,
+                   exclude_cpp: float = 0.06) -> CarrierPeak:
+    """Find the off-axis carrier: the strongest spectral peak outside the zero order, sub-pixel.
+
+    The search covers the half plane of the set-up's carrier (fx > 0 without a set-up), outside
+    a disc of radius ``exclude_cpp`` around DC. The integer peak of the Hann-windowed spectrum is
+    refined by maximising the windowed discrete-time Fourier transform on finer and finer grids
+    (to about 1e-3 bin).
+
+    Args:
+        hologram: real image (H, W).
+        setup: gives the expected half plane; optional.
+        min_ratio: the peak must be this many times the median spectral amplitude.
+        exclude_cpp: radius of the excluded zero-order disc, cycles/pixel.
+
+    Raises:
+        NoCarrierError: no peak stands out; the message gives the strongest one seen.
+    """
+    img = as_real_image(hologram)
+    h, w = img.shape
+    img = (img - img.mean()) * _hann2d(h, w, img.device)
+    spec = torch.fft.fft2(img).abs()
+    fy = torch.fft.fftfreq(h, device=img.device).reshape(h, 1)
+    fx = torch.fft.fftfreq(w, device=img.device).reshape(1, w)
+    ref = setup.carrier_cpp if setup is not None else (1.0, 0.0)
+    half = (fx * ref[0] + fy * ref[1]) > 0
+    region = half & ((fx ** 2 + fy ** 2) > exclude_cpp ** 2)
+    masked = torch.where(region, spec, torch.zeros_like(spec))
+    flat_idx = int(masked.argmax())
+    iy, ix = divmod(flat_idx, w)
+    peak = float(spec[iy, ix])
+    median = float(spec[region].median())
+    ratio = peak / max(median, 1e-30)
+    fx0, fy0 = float(fx[0, ix]), float(fy[iy, 0])
+    if ratio < min_ratio:
+        raise NoCarrierError(
+            f"no off-axis carrier found: the strongest peak outside the zero order is at "
+            f"(fx, fy) = ({fx0:+.4f}, {fy0:+.4f}) cycles/px, only {ratio:.1f} x the median "
+            f"spectral amplitude (a carrier needs >= {min_ratio:g} x). Is this an off-axis "
+            f"hologram?")
+    cx, cy = torch.tensor(fx0, dtype=torch.float64), torch.tensor(fy0, dtype=torch.float64)
+    for half_span, n in ((0.6, 13), (0.1, 11), (0.01, 11)):
+        offs_x = torch.linspace(-half_span, half_span, n, dtype=torch.float64) / w
+        offs_y = torch.linspace(-half_span, half_span, n, dtype=torch.float64) / h
+        vals = _dtft_grid(img, cx + offs_x, cy + offs_y)
+        jy, jx = divmod(int(vals.argmax()), n)
+        cx, cy = cx + offs_x[jx], cy + offs_y[jy]
+    return CarrierPeak(float(cx), float(cy), ratio)
+
+
+def sideband_filter(shape: tuple[int, int], radius_cpp: float, *, edge: float = 0.1,
+                    device: torch.device | str | None = None) -> torch.Tensor:
+    """Circular low-pass (H, W), centred on DC in FFT order: 1 inside ``radius_cpp``, a
+    raised-cosine roll-off to 0 at ``radius_cpp * (1 + edge)``."""
+    h, w = shape
+    fy = torch.fft.fftfreq(h, device=device).reshape(h, 1)
+    fx = torch.fft.fftfreq(w, device=device).reshape(1, w)
+    rho = torch.sqrt(fx ** 2 + fy ** 2)
+    if edge <= 0:
+        return (rho <= radius_cpp).float()
+    t = ((rho - radius_cpp) / (radius_cpp * edge)).clamp(0, 1)
+    return 0.5 * (1 + torch.cos(math.pi * t))
+
+
+def _crop_shape(crop: int | tuple[int, int] | None, shape: tuple[int, int]
+                ) -> tuple[int, int] | None:
+    if crop is None:
+        return None
+    h, w = shape
+    if isinstance(crop, int):
+        if h != w:
+            raise ValueError(f"crop={crop} on a non-square {h} x {w} hologram: give (rows, cols) "
+                             f"in the hologram's aspect ratio")
+        crop = (crop, crop)
+    ch, cw = (int(c) for c in crop)
+    if ch <= 0 or cw <= 0 or ch > h or cw > w:
+        raise ValueError(f"crop must be between 1 and the hologram shape {shape}, got {crop}")
+    if ch * w != cw * h:
+        raise ValueError(f"crop {crop} must keep the hologram's aspect ratio {h}:{w} (square "
+                         f"pixels)")
+    return ch, cw
+
+
+def demodulate(hologram: Any, setup: SetUp, *, carrier_cpp: tuple[float, float] | None = None,
+               crop: int | tuple[int, int] | None = None, background: Any = None,
+               reference_phase: Any = None, remove_tilt: bool = False,
+               filter_edge: float = 0.1) -> Field:
+    """Demodulate an off-axis hologram into the complex object field at the camera plane.
+
+    Steps: (optional) detection of the carrier, FFT, circular side-band filter of radius
+    NA / lambda (smooth edge), re-centring (integer shift of the spectrum, then the sub-bin
+    remainder as a phase ramp), optional crop of the spectrum to a smaller grid, inverse FFT,
+    optional reference-phase compensation and tilt removal.
+
+    Args:
+        hologram: real frame (H, W) or batch (B, H, W) (numpy or torch, any real dtype).
+        setup: the set-up (wavelength, pixel, NA, carrier).
+        carrier_cpp: the carrier (fx, fy), cycles/px; None detects it on the (first) frame.
+        crop: keep only a (rows, cols) window of the spectrum around the carrier: the field is
+            returned on that smaller grid and its ``pixel_um`` grows by H / rows. It must hold
+            the side band (2 x radius).
+        background: a hologram of the same shape recorded without the specimen (e.g. on a flat
+            mirror); its demodulated phase is subtracted (reference-phase compensation).
+        reference_phase: a phase map (rad) of the output shape to subtract, e.g. from a
+            calibration; applied after ``background``.
+        remove_tilt: remove the best-fit phase ramp (single frames only).
+        filter_edge: relative width of the filter's raised-cosine edge.
+
+    Returns:
+        Field: complex64 values (H, W) (or the crop), in the units of the side band (DN), and
+        ``pixel_um``.
+    """
+    if not isinstance(setup, SetUp):
+        raise TypeError(f"setup must be a holopose.SetUp, got {type(setup).__name__}")
+    holo = as_real_image(hologram, batch=True)
+    h, w = holo.shape[-2:]
+    if carrier_cpp is None:
+        carrier_cpp = detect_carrier(holo if holo.ndim == 2 else holo[0], setup).cpp
+    fxc, fyc = (float(c) for c in carrier_cpp)
+    radius = setup.passband_radius_cpp
+    out_shape = _crop_shape(crop, (h, w)) or (h, w)
+    need = 2 * radius * (1 + filter_edge)
+    if crop is not None and (out_shape[0] < need * h or out_shape[1] < need * w):
+        raise ValueError(f"crop {out_shape} is too small for the side band: it needs at least "
+                         f"{math.ceil(need * h)} x {math.ceil(need * w)} pixels")
+    values = _sideband(holo, (fxc, fyc), radius, out_shape, filter_edge)
+    pixel_um = setup.pixel_um * h / out_shape[0]
+    if background is not None:
+        bg = as_real_image(background, name="background")
+        if tuple(bg.shape) != (h, w):
+            raise ValueError(f"background must have the hologram's shape {(h, w)}, got "
+                             f"{tuple(bg.shape)}")
+        bg_values = _sideband(bg, (fxc, fyc), radius, out_shape, filter_edge)
+        values = values * torch.exp(-1j * bg_values.angle())
+    if reference_phase is not None:
+        ref = torch.as_tensor(reference_phase, dtype=torch.float32)
+        if tuple(ref.shape) != tuple(values.shape[-2:]):
+            raise ValueError(f"reference_phase must have the output shape "
+                             f"{tuple(values.shape[-2:])}, got {tuple(ref.shape)}")
+        values = values * torch.polar(torch.ones_like(ref), -ref)
+    field = Field(values, pixel_um, (fxc, fyc))
+    if remove_tilt:
+        if values.ndim != 2:
+            raise ValueError("remove_tilt works on single frames, got a batch")
+        field, _ = _remove_tilt(field)
+    return field
+
+
+def _sideband(holo: torch.Tensor, carrier: tuple[float, float], radius: float,
+              out_shape: tuple[int, int], edge: float) -> torch.Tensor:
+    h, w = holo.shape[-2:]
+    oh, ow = out_shape
+    spec = torch.fft.fft2(holo - holo.mean(dim=(-2, -1), keepdim=True))
+    kx, ky = round(carrier[0] * w), round(carrier[1] * h)
+    # Bring the carrier bin to DC, then keep the (oh, ow) block of frequencies around it.
+    spec = torch.roll(spec, shifts=(-ky, -kx), dims=(-2, -1))
+    if (oh, ow) != (h, w):
+        iy = torch.fft.fftfreq(oh, d=1.0 / oh).long() % h
+        ix = torch.fft.fftfreq(ow, d=1.0 / ow).long() % w
+        spec = spec[..., iy, :][..., :, ix]
+    filt = sideband_filter((oh, ow), radius * h / oh, edge=edge, device=holo.device)
+    # Filter radius is expressed in cycles/px of the output grid: scale by h/oh.
+    values = torch.fft.ifft2(spec * filt) * (oh * ow) / (h * w)
+    # Sub-bin remainder of the carrier, as a ramp in hologram pixels about the centre pixel.
+    dx, dy = carrier[0] - kx / w, carrier[1] - ky / h
+    if dx or dy:
+        scale_y, scale_x = h / oh, w / ow
+        v = (torch.arange(oh, dtype=torch.float64) - oh // 2) * scale_y
+        u = (torch.arange(ow, dtype=torch.float64) - ow // 2) * scale_x
+        ramp = -2 * math.pi * (dx * u[None, :] + dy * v[:, None])
+        values = values * torch.polar(torch.ones_like(ramp), ramp).to(values.dtype)
+    return values.to(torch.complex64)

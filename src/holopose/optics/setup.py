@@ -1,0 +1,285 @@
+"""The measurement set-up: one validated, immutable description of microscope, camera and target.
+
+Every length is an object-space length in micrometres (camera pitch / magnification), every
+frequency on the camera grid is in cycles per pixel, angles are in radians.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import tempfile
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import tomli_w
+
+__all__ = ["CameraModel", "PatternSpec", "SetUp"]
+
+
+def _require(condition: bool, name: str, expected: str, value: Any) -> None:
+    if not condition:
+        raise ValueError(f"{name} must be {expected}, got {value!r}")
+
+
+def _finite(x: Any) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+@dataclass(frozen=True)
+class CameraModel:
+    """Linear camera with shot noise, read noise, offset, quantisation and saturation.
+
+    Attributes:
+        bit_depth: bits per pixel of the raw frame (8, 10, 12, 14 or 16).
+        gain_e_per_dn: photo-electrons per digital number (sets the shot-noise level).
+        read_noise_e: read noise, electrons RMS.
+        offset_dn: dark offset added before quantisation, DN.
+    """
+
+    bit_depth: int = 8
+    gain_e_per_dn: float = 40.0
+    read_noise_e: float = 12.0
+    offset_dn: float = 2.0
+
+    def __post_init__(self) -> None:
+        _require(self.bit_depth in (8, 10, 12, 14, 16), "CameraModel.bit_depth",
+                 "one of 8, 10, 12, 14, 16", self.bit_depth)
+        _require(_finite(self.gain_e_per_dn) and self.gain_e_per_dn > 0,
+                 "CameraModel.gain_e_per_dn", "a finite number > 0", self.gain_e_per_dn)
+        _require(_finite(self.read_noise_e) and self.read_noise_e >= 0,
+                 "CameraModel.read_noise_e", "a finite number >= 0", self.read_noise_e)
+        _require(_finite(self.offset_dn) and 0 <= self.offset_dn < 2 ** self.bit_depth,
+                 "CameraModel.offset_dn", f"in [0, {2 ** self.bit_depth})", self.offset_dn)
+
+    @property
+    def max_dn(self) -> int:
+        """Saturation level, DN."""
+        return 2 ** self.bit_depth - 1
+
+
+@dataclass(frozen=True)
+class PatternSpec:
+    """The megarena target and its optical properties.
+
+    Attributes:
+        code_bits: code depth N (4..12); the pattern has L = 3 (2^N + N - 2) sites per axis.
+        period_um: dot pitch P, um.
+        dot_size_um: side of a square dot (or diameter of a disc dot), um.
+        dot_shape: "square" (the mask's shape) or "disc".
+        dot_amplitude: reflectance amplitude of a dot relative to the background (background = 1).
+        dot_height_um: height of a dot above the background, um (reflection phase 4 pi h / lambda).
+    """
+
+    code_bits: int = 12
+    period_um: float = 9.0
+    dot_size_um: float = 4.5
+    dot_shape: str = "square"
+    dot_amplitude: float = 0.8
+    dot_height_um: float = 0.06
+
+    def __post_init__(self) -> None:
+        _require(isinstance(self.code_bits, int) and 4 <= self.code_bits <= 12,
+                 "PatternSpec.code_bits", "an integer in 4..12", self.code_bits)
+        _require(_finite(self.period_um) and self.period_um > 0, "PatternSpec.period_um",
+                 "a finite number > 0", self.period_um)
+        _require(_finite(self.dot_size_um) and 0 < self.dot_size_um < self.period_um,
+                 "PatternSpec.dot_size_um", f"in (0, period_um={self.period_um})", self.dot_size_um)
+        _require(self.dot_shape in ("square", "disc"), "PatternSpec.dot_shape",
+                 "'square' or 'disc'", self.dot_shape)
+        _require(_finite(self.dot_amplitude) and self.dot_amplitude >= 0,
+                 "PatternSpec.dot_amplitude", "a finite number >= 0", self.dot_amplitude)
+        _require(_finite(self.dot_height_um), "PatternSpec.dot_height_um", "a finite number",
+                 self.dot_height_um)
+
+    @property
+    def sites_per_axis(self) -> int:
+        """L = 3 (2^N + N - 2)."""
+        return 3 * (2 ** self.code_bits + self.code_bits - 2)
+
+
+@dataclass(frozen=True)
+class SetUp:
+    """A digital holographic microscope observing a megarena pattern (DESIGN.md section 3).
+
+    Attributes:
+        wavelength_um: vacuum wavelength, um.
+        pixel_um: object-space pixel pitch, um.
+        na: numerical aperture of the objective (object side), in (0, 1).
+        carrier_cpp: off-axis carrier (fx, fy) in cycles/pixel: the side band holding the
+            object wave (not its conjugate) sits at this frequency of the hologram spectrum.
+        shape: hologram shape (rows, cols) = (H, W).
+        reflection: True for a reflection microscope (phase 4 pi h / lambda), False for
+            transmission (phase 2 pi (n - 1) h / lambda is then the user's business).
+        reference_dn: reference-beam intensity at the centre of the frame, DN.
+        object_ratio: object/reference intensity ratio for a unit-reflectance background.
+        envelope_radius: 1/e^2 radius of the Gaussian illumination envelope, in units of the
+            frame half-diagonal (large = flat).
+        envelope_offset: (dx, dy) offset of the envelope centre, in units of the half width and
+            half height.
+        camera: the camera model.
+        pattern: the target.
+    """
+
+    wavelength_um: float = 0.675
+    pixel_um: float = 0.6107
+    na: float = 0.2
+    carrier_cpp: tuple[float, float] = (281 / 1024, -263 / 1024)
+    shape: tuple[int, int] = (1024, 1024)
+    reflection: bool = True
+    reference_dn: float = 84.0
+    object_ratio: float = 0.10
+    envelope_radius: float = 1.2
+    envelope_offset: tuple[float, float] = (0.12, -0.08)
+    camera: CameraModel = field(default_factory=CameraModel)
+    pattern: PatternSpec = field(default_factory=PatternSpec)
+
+    def __post_init__(self) -> None:
+        # Accept lists (TOML arrays) for the tuple fields, and store tuples.
+        for name in ("carrier_cpp", "shape", "envelope_offset"):
+            value = getattr(self, name)
+            if isinstance(value, list):
+                object.__setattr__(self, name, tuple(value))
+        if isinstance(self.camera, dict):
+            object.__setattr__(self, "camera", CameraModel(**self.camera))
+        if isinstance(self.pattern, dict):
+            object.__setattr__(self, "pattern", PatternSpec(**self.pattern))
+        _require(_finite(self.wavelength_um) and 0.1 <= self.wavelength_um <= 20,
+                 "SetUp.wavelength_um", "a finite wavelength in [0.1, 20] um", self.wavelength_um)
+        _require(_finite(self.pixel_um) and self.pixel_um > 0, "SetUp.pixel_um",
+                 "a finite number > 0", self.pixel_um)
+        _require(_finite(self.na) and 0 < self.na < 1, "SetUp.na", "in (0, 1)", self.na)
+        _require(isinstance(self.shape, tuple) and len(self.shape) == 2
+                 and all(isinstance(n, int) and not isinstance(n, bool) and n >= 16
+                         for n in self.shape),
+                 "SetUp.shape", "(rows, cols), two integers >= 16", self.shape)
+        _require(isinstance(self.carrier_cpp, tuple) and len(self.carrier_cpp) == 2
+                 and all(_finite(f) for f in self.carrier_cpp),
+                 "SetUp.carrier_cpp", "(fx, fy) in cycles/pixel", self.carrier_cpp)
+        _require(_finite(self.reference_dn) and self.reference_dn > 0, "SetUp.reference_dn",
+                 "a finite number > 0", self.reference_dn)
+        _require(_finite(self.object_ratio) and self.object_ratio > 0, "SetUp.object_ratio",
+                 "a finite number > 0", self.object_ratio)
+        _require(_finite(self.envelope_radius) and self.envelope_radius > 0,
+                 "SetUp.envelope_radius", "a finite number > 0", self.envelope_radius)
+        _require(isinstance(self.envelope_offset, tuple) and len(self.envelope_offset) == 2
+                 and all(_finite(f) for f in self.envelope_offset),
+                 "SetUp.envelope_offset", "(dx, dy)", self.envelope_offset)
+        _require(isinstance(self.camera, CameraModel), "SetUp.camera", "a CameraModel",
+                 self.camera)
+        _require(isinstance(self.pattern, PatternSpec), "SetUp.pattern", "a PatternSpec",
+                 self.pattern)
+        radius = self.passband_radius_cpp
+        _require(radius < 0.5, "SetUp.na",
+                 f"small enough that the pupil NA/lambda fits the camera's Nyquist band "
+                 f"(NA/lambda * pixel = {radius:.3f} cycles/px must be < 0.5)", self.na)
+        fx, fy = self.carrier_cpp
+        carrier = math.hypot(fx, fy)
+        _require(carrier > radius, "SetUp.carrier_cpp",
+                 f"outside the zero order: |carrier| = {carrier:.3f} cycles/px must exceed the "
+                 f"side-band radius NA/lambda * pixel = {radius:.3f}", self.carrier_cpp)
+        _require(abs(fx) + radius <= 0.5 and abs(fy) + radius <= 0.5, "SetUp.carrier_cpp",
+                 f"such that the side band (radius {radius:.3f} cycles/px) lies inside the "
+                 f"Nyquist square |f| <= 0.5", self.carrier_cpp)
+
+    # ----------------------------------------------------------------- derived quantities
+    @property
+    def passband_radius_cpp(self) -> float:
+        """Radius of the coherent passband NA / lambda on the camera grid, cycles/pixel."""
+        return self.na / self.wavelength_um * self.pixel_um
+
+    @property
+    def phase_per_height(self) -> float:
+        """Phase per unit height, rad/um: 4 pi / lambda in reflection, 2 pi / lambda otherwise."""
+        return (4 if self.reflection else 2) * math.pi / self.wavelength_um
+
+    @property
+    def depth_of_field_um(self) -> float:
+        """lambda / NA^2, um."""
+        return self.wavelength_um / self.na ** 2
+
+    @property
+    def talbot_length_um(self) -> float:
+        """Paraxial Talbot length 2 P^2 / lambda of the pattern period, um."""
+        return 2 * self.pattern.period_um ** 2 / self.wavelength_um
+
+    @classmethod
+    def default(cls) -> "SetUp":
+        """The reference set-up: the FEMTO-ST 10x Lyncee-Tec DHM in reflection (DESIGN.md 3)."""
+        return cls()
+
+    def replace(self, **changes: Any) -> "SetUp":
+        """A copy with some fields changed (validated again)."""
+        return dataclasses.replace(self, **changes)
+
+    # ----------------------------------------------------------------- serialisation
+    def to_dict(self) -> dict[str, Any]:
+        """Plain nested dict (lists for tuples), as written to TOML, JSON and HDF5 attributes."""
+        out = dataclasses.asdict(self)
+        for key, value in list(out.items()):
+            if isinstance(value, tuple):
+                out[key] = list(value)
+        return out
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "SetUp":
+        """Inverse of :meth:`to_dict`; unknown keys raise ``ValueError``."""
+        if not isinstance(data, dict):
+            raise ValueError(f"a set-up must be a table/dict, got {type(data).__name__}")
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"unknown SetUp field(s) {unknown}; expected some of {sorted(known)}")
+        data = dict(data)
+        for key, sub in (("camera", CameraModel), ("pattern", PatternSpec)):
+            if key in data:
+                value = data[key]
+                if not isinstance(value, dict):
+                    raise ValueError(f"SetUp.{key} must be a table, got {value!r}")
+                sub_known = {f.name for f in dataclasses.fields(sub)}
+                bad = sorted(set(value) - sub_known)
+                if bad:
+                    raise ValueError(f"unknown SetUp.{key} field(s) {bad}; expected some of "
+                                     f"{sorted(sub_known)}")
+                data[key] = sub(**value)
+        try:
+            return cls(**data)
+        except TypeError as exc:  # wrong types that dataclass itself rejects
+            raise ValueError(str(exc)) from exc
+
+    @classmethod
+    def from_toml(cls, path: str | os.PathLike[str]) -> "SetUp":
+        """Load a set-up from a TOML file; missing keys take the reference defaults."""
+        path = Path(path)
+        try:
+            with path.open("rb") as fh:
+                data = tomllib.load(fh)
+        except FileNotFoundError:
+            raise FileNotFoundError(f"set-up file not found: {path}") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ValueError(f"{path} is not valid TOML: {exc}") from exc
+        return cls.from_dict(data.get("setup", data))
+
+    def to_toml(self, path: str | os.PathLike[str]) -> Path:
+        """Write the set-up as TOML, atomically. Returns the path."""
+        path = Path(path)
+        text = tomli_w.dumps({"setup": self.to_dict()})
+        atomic_write_bytes(path, text.encode())
+        return path
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write bytes to ``path`` through a temporary file in the same folder and a rename."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise

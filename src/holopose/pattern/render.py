@@ -1,0 +1,256 @@
+"""Rendering of the megarena pattern's complex reflectance at any pose on any pixel grid.
+
+r(x, y) = a(x, y) exp(i phi(x, y)): a = 1 and phi = 0 on the background, a = dot_amplitude and
+phi = (4 pi / lambda) dot_height on a dot (reflection), times the phase of the tilted surface.
+Since r = 1 + (r_dot - 1) D with D the 0/1 dot indicator, r is linear in D and D can be built
+exactly in the Fourier domain: D is a sum of shifted squares, and inside the pattern frame it is
+separable row by row, so its spectrum is evaluated analytically (no aliasing at all) on the DFT
+frequencies of the grid within a chosen band. A supersampled renderer is kept for comparison.
+"""
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+import numpy as np
+import torch
+
+from holopose.optics.setup import PatternSpec
+from holopose.pattern.code import site_sequence, sites_per_axis
+from holopose.pattern.frame import Pose
+
+__all__ = ["render_dots", "render_reflectance", "dot_reflectance"]
+
+
+def dot_reflectance(pattern: PatternSpec, wavelength_um: float, reflection: bool = True
+                    ) -> complex:
+    """Complex reflectance of a dot relative to the background: a exp(i k h)."""
+    k = (4 if reflection else 2) * math.pi / wavelength_um
+    return complex(pattern.dot_amplitude * np.exp(1j * k * pattern.dot_height_um))
+
+
+def _interval(a: float, b: np.ndarray, lo: float, hi: float) -> tuple[np.ndarray, np.ndarray]:
+    """t-interval where a t + b lies in [lo, hi], for an array of offsets b."""
+    if abs(a) < 1e-12:
+        inside = (b >= lo) & (b <= hi)
+        return (np.where(inside, -np.inf, np.inf), np.where(inside, np.inf, -np.inf))
+    t1, t2 = (lo - b) / a, (hi - b) / a
+    return np.minimum(t1, t2), np.maximum(t1, t2)
+
+
+def _grid_geometry(shape: tuple[int, int], pixel_um: float, centre_px: tuple[float, float] | None
+                   ) -> tuple[float, float, float, float, float, float]:
+    h, w = shape
+    crow, ccol = (h // 2, w // 2) if centre_px is None else centre_px
+    x0, y0 = -ccol * pixel_um, -crow * pixel_um  # camera position of sample (0, 0)
+    # The periodic cell of the grid, half a pixel either side of the samples.
+    return (x0, y0, x0 - pixel_um / 2, x0 + (w - 0.5) * pixel_um,
+            y0 - pixel_um / 2, y0 + (h - 0.5) * pixel_um)
+
+
+def render_dots(pattern: PatternSpec, pose: Pose, *, shape: tuple[int, int], pixel_um: float,
+                centre_px: tuple[float, float] | None = None, band_cpp: float | None = None,
+                method: Literal["analytic", "supersample"] = "analytic", supersample: int = 8,
+                device: torch.device | str | None = None, chunk: int = 16384) -> torch.Tensor:
+    """The dot indicator D (0..1) of the pattern on a pixel grid, float32 (H, W).
+
+    Args:
+        pattern: the target.
+        pose: X, Y, alpha place the pattern (tilts and Z are ignored here).
+        shape: (H, W) of the grid.
+        pixel_um: grid pitch, um.
+        centre_px: (row, col) of the grid position that the pose refers to (the image centre of
+            the full frame); default (H // 2, W // 2).
+        band_cpp: keep only frequencies within this radius (cycles/px); None keeps all
+            (analytic: every DFT frequency -- slow on large grids).
+        method: "analytic" (exact spectrum of the dots whose centres fall in the grid's periodic
+            cell) or "supersample" (point samples on a grid ``supersample`` times finer,
+            low-passed there and decimated).
+    """
+    if method == "analytic":
+        return _render_dots_analytic(pattern, pose, shape, pixel_um, centre_px, band_cpp,
+                                     device, chunk)
+    if method == "supersample":
+        return _render_dots_supersampled(pattern, pose, shape, pixel_um, centre_px, supersample,
+                                         band_cpp, device)
+    raise ValueError(f"method must be 'analytic' or 'supersample', got {method!r}")
+
+
+def _shape_spectrum(pattern: PatternSpec, u: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    d = pattern.dot_size_um
+    if pattern.dot_shape == "square":
+        return d * d * torch.sinc(d * u) * torch.sinc(d * v)
+    rho = torch.sqrt(u ** 2 + v ** 2)
+    arg = math.pi * d * rho
+    safe = torch.where(arg > 1e-6, arg, torch.ones_like(arg))
+    airy = torch.where(arg > 1e-6, 2 * torch.special.bessel_j1(safe) / safe,
+                       torch.ones_like(arg))
+    return (math.pi * d * d / 4) * airy
+
+
+def _render_dots_analytic(pattern: PatternSpec, pose: Pose, shape: tuple[int, int],
+                          pixel_um: float, centre_px: tuple[float, float] | None,
+                          band_cpp: float | None, device: torch.device | str | None,
+                          chunk: int) -> torch.Tensor:
+    h, w = shape
+    p = pattern.period_um
+    x0, y0, xlo, xhi, ylo, yhi = _grid_geometry(shape, pixel_um, centre_px)
+    ca, sa = math.cos(pose.alpha_rad), math.sin(pose.alpha_rad)
+    # Bounding box of the grid cell in pattern coordinates -> the site range to consider.
+    corners = np.array([[xlo, ylo], [xhi, ylo], [xlo, yhi], [xhi, yhi]])
+    px = ca * corners[:, 0] + sa * corners[:, 1] + pose.x_um
+    py = -sa * corners[:, 0] + ca * corners[:, 1] + pose.y_um
+    length = sites_per_axis(pattern.code_bits)
+    i_min, i_max = math.floor(px.min() / p) - 1, math.ceil(px.max() / p) + 1
+    j_min, j_max = math.floor(py.min() / p) - 1, math.ceil(py.max() / p) + 1
+    s = site_sequence(pattern.code_bits)
+    cols = np.arange(i_min, i_max + 1)
+    rows = np.arange(j_min, j_max + 1)
+
+    def weights(idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        inside = (idx >= 0) & (idx < length)
+        sv = np.where(inside, s[np.clip(idx, 0, length - 1)], 0).astype(np.float32)
+        tv = np.where(inside & (idx % 3 == 0), 1, 0).astype(np.float32)
+        return sv, tv
+
+    s_col, t_col = weights(cols)
+    s_row, t_row = weights(rows)
+    # For each row j, the contiguous range of columns whose site centres lie inside the cell:
+    # camera = Rot(alpha) (q), q = (i P - X, j P - Y).
+    qy = rows * p - pose.y_um
+    a_lo, a_hi = _interval(ca, -sa * qy, xlo, xhi)
+    b_lo, b_hi = _interval(sa, ca * qy, ylo, yhi)
+    t_lo, t_hi = np.maximum(a_lo, b_lo), np.minimum(a_hi, b_hi)
+    with np.errstate(invalid="ignore"):
+        i_lo = np.ceil((t_lo + pose.x_um) / p - 1e-9)
+        i_hi = np.floor((t_hi + pose.x_um) / p + 1e-9)
+    i_lo = np.clip(np.nan_to_num(i_lo, nan=i_max + 1, posinf=i_max + 1, neginf=i_min),
+                   i_min, i_max + 1).astype(np.int64) - i_min
+    i_hi = np.clip(np.nan_to_num(i_hi, nan=i_min - 1, posinf=i_max, neginf=i_min - 1),
+                   i_min - 1, i_max).astype(np.int64) - i_min
+    empty = i_hi < i_lo
+    i_hi = np.where(empty, i_lo - 1, i_hi)
+
+    # Frequencies (FFT order) inside the band.
+    # D is real: only the non-negative fx half (rfft layout) is computed.
+    fy = torch.fft.fftfreq(h, d=pixel_um, dtype=torch.float64, device=device)
+    fx = torch.fft.rfftfreq(w, d=pixel_um, dtype=torch.float64, device=device)
+    wr = len(fx)
+    fyy, fxx = torch.meshgrid(fy, fx, indexing="ij")
+    if band_cpp is None:
+        sel = torch.ones(h, wr, dtype=torch.bool, device=device)
+    else:
+        sel = (fxx ** 2 + fyy ** 2) <= (band_cpp / pixel_um) ** 2
+    idx = torch.nonzero(sel.flatten()).flatten()
+    fx_s, fy_s = fxx.flatten()[idx], fyy.flatten()[idx]
+
+    qx_cols = torch.tensor(cols * p - pose.x_um, dtype=torch.float64, device=device)
+    qy_rows = torch.tensor(qy, dtype=torch.float64, device=device)
+    s_col_t = torch.tensor(s_col, device=device)
+    t_col_t = torch.tensor(t_col, device=device)
+    s_row_t = torch.tensor(s_row, device=device)
+    t_row_t = torch.tensor(t_row, device=device)
+    lo_t = torch.tensor(i_lo, device=device)
+    hi_t = torch.tensor(i_hi + 1, device=device)
+
+    spectrum = torch.zeros(h * wr, dtype=torch.complex64, device=device)
+    two_pi = 2 * math.pi
+    for start in range(0, len(idx), chunk):
+        fxc, fyc = fx_s[start:start + chunk], fy_s[start:start + chunk]
+        u = ca * fxc + sa * fyc
+        v = -sa * fxc + ca * fyc
+        # Phases in float64 (|u q| reaches hundreds of cycles), exponentials in complex64.
+        ex = torch.polar(torch.ones(1, device=device, dtype=torch.float32),
+                         (-two_pi * u[:, None] * qx_cols[None, :]).float())
+        ey = torch.polar(torch.ones(1, device=device, dtype=torch.float32),
+                         (-two_pi * v[:, None] * qy_rows[None, :]).float())
+        zero = torch.zeros(len(fxc), 1, dtype=torch.complex64, device=device)
+        cs = torch.cat([zero, torch.cumsum(ex * s_col_t, dim=1)], dim=1)
+        ct = torch.cat([zero, torch.cumsum(ex * t_col_t, dim=1)], dim=1)
+        row_s = cs[:, hi_t] - cs[:, lo_t]
+        row_t = ct[:, hi_t] - ct[:, lo_t]
+        g = (ey * (row_s * s_row_t - row_t * t_row_t)).sum(dim=1)
+        shape_ft = _shape_spectrum(pattern, u, v)
+        # Continuous FT about the pose centre -> about grid sample (0, 0).
+        shift = two_pi * (fxc * x0 + fyc * y0)
+        coeff = g * shape_ft.to(torch.complex64) * torch.polar(
+            torch.ones_like(shift), shift).to(torch.complex64)
+        spectrum[idx[start:start + chunk]] = coeff / (pixel_um * pixel_um)
+    return torch.fft.irfft2(spectrum.reshape(h, wr), s=(h, w)).float()
+
+
+def _render_dots_supersampled(pattern: PatternSpec, pose: Pose, shape: tuple[int, int],
+                              pixel_um: float, centre_px: tuple[float, float] | None,
+                              factor: int, band_cpp: float | None,
+                              device: torch.device | str | None) -> torch.Tensor:
+    """Point-sample D on a grid ``factor`` times finer, low-pass there, decimate exactly.
+
+    The only error left is the aliasing of the fine grid, which falls as the factor grows.
+    """
+    if not isinstance(factor, int) or factor < 1:
+        raise ValueError(f"supersample must be an integer >= 1, got {factor!r}")
+    h, w = shape
+    p, d = pattern.period_um, pattern.dot_size_um
+    x0, y0, *_ = _grid_geometry(shape, pixel_um, centre_px)
+    ca, sa = math.cos(pose.alpha_rad), math.sin(pose.alpha_rad)
+    s = torch.tensor(site_sequence(pattern.code_bits), device=device)
+    length = len(s)
+    fine = pixel_um / factor
+    xs = x0 + torch.arange(w * factor, dtype=torch.float64, device=device) * fine
+    ys = y0 + torch.arange(h * factor, dtype=torch.float64, device=device) * fine
+    fine_img = torch.empty(h * factor, w * factor, dtype=torch.float32, device=device)
+    rows_per_chunk = max(1, 2 ** 22 // (w * factor))
+    for r0 in range(0, h * factor, rows_per_chunk):
+        r1 = min(h * factor, r0 + rows_per_chunk)
+        yy, xx = torch.meshgrid(ys[r0:r1], xs, indexing="ij")
+        pxp = ca * xx + sa * yy + pose.x_um
+        pyp = -sa * xx + ca * yy + pose.y_um
+        i = torch.round(pxp / p).long()
+        j = torch.round(pyp / p).long()
+        dx, dy = pxp - i * p, pyp - j * p
+        if pattern.dot_shape == "square":
+            in_dot = (dx.abs() < d / 2) & (dy.abs() < d / 2)
+        else:
+            in_dot = dx ** 2 + dy ** 2 < (d / 2) ** 2
+        inside = (i >= 0) & (i < length) & (j >= 0) & (j < length)
+        ic, jc = i.clamp(0, length - 1), j.clamp(0, length - 1)
+        present = inside & (s[ic] == 1) & (s[jc] == 1) & ~((i % 3 == 0) & (j % 3 == 0))
+        fine_img[r0:r1] = (in_dot & present).float()
+    spec = torch.fft.fft2(fine_img)
+    iy = torch.fft.fftfreq(h, d=1.0 / h, device=device).long() % (h * factor)
+    ix = torch.fft.fftfreq(w, d=1.0 / w, device=device).long() % (w * factor)
+    spec = spec[iy][:, ix]
+    if band_cpp is not None:
+        fy = torch.fft.fftfreq(h, device=device).reshape(-1, 1)
+        fx = torch.fft.fftfreq(w, device=device).reshape(1, -1)
+        spec = spec * ((fx ** 2 + fy ** 2) <= band_cpp ** 2)
+    return (torch.fft.ifft2(spec).real / (factor * factor)).float()
+
+
+def render_reflectance(pattern: PatternSpec, pose: Pose, *, shape: tuple[int, int],
+                       pixel_um: float, wavelength_um: float, reflection: bool = True,
+                       centre_px: tuple[float, float] | None = None,
+                       band_cpp: float | None = None,
+                       method: Literal["analytic", "supersample"] = "analytic",
+                       supersample: int = 8, device: torch.device | str | None = None
+                       ) -> torch.Tensor:
+    """Complex reflectance r (H, W), complex64, of the pattern at ``pose`` (see module doc).
+
+    The surface tilt (beta, gamma) and piston add the phase k (piston + x tan beta + y tan gamma)
+    with k = 4 pi / lambda in reflection, x, y the camera offsets from the pose centre.
+    Arguments as :func:`render_dots`.
+    """
+    dots = render_dots(pattern, pose, shape=shape, pixel_um=pixel_um, centre_px=centre_px,
+                       band_cpp=band_cpp, method=method, supersample=supersample, device=device)
+    kappa = dot_reflectance(pattern, wavelength_um, reflection) - 1.0
+    r = 1.0 + torch.complex(dots * kappa.real, dots * kappa.imag)
+    if pose.beta_rad or pose.gamma_rad or pose.piston_um:
+        h, w = shape
+        crow, ccol = (h // 2, w // 2) if centre_px is None else centre_px
+        y = (torch.arange(h, dtype=torch.float64, device=device) - crow) * pixel_um
+        x = (torch.arange(w, dtype=torch.float64, device=device) - ccol) * pixel_um
+        k = (4 if reflection else 2) * math.pi / wavelength_um
+        height = (pose.piston_um + x[None, :] * math.tan(pose.beta_rad)
+                  + y[:, None] * math.tan(pose.gamma_rad))
+        r = r * torch.polar(torch.ones_like(height), k * height).to(torch.complex64)
+    return r.to(torch.complex64)
