@@ -76,13 +76,12 @@ def _read_tiff(p: Path, page: int | None) -> np.ndarray:
     import tifffile
     try:
         with tifffile.TiffFile(p) as tif:
-            if page is None:
-                return tif.asarray()
-            if not 0 <= page < len(tif.pages):
-                raise ValueError(f"{p} has {len(tif.pages)} page(s); page {page} does not exist")
-            return tif.pages[page].asarray()
-    except ValueError:
-        raise
+            n_pages = len(tif.pages)
+            if page is not None and not 0 <= page < n_pages:
+                raise IndexError(n_pages)
+            return tif.asarray() if page is None else tif.pages[page].asarray()
+    except IndexError as exc:
+        raise ValueError(f"{p} has {exc.args[0]} page(s); page {page} does not exist") from None
     except Exception as exc:  # tifffile raises several types for corrupt files
         raise ValueError(f"cannot read {p} as TIFF ({type(exc).__name__}: {exc}); truncated or "
                          f"not a TIFF file?") from exc
