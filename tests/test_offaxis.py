@@ -12,6 +12,24 @@ from conftest import smooth_field, synthetic_hologram
 CARRIER = (70 / 256, -66 / 256)  # integer bins on a 256 grid, |f| = 0.376 c/px
 
 
+@pytest.fixture
+def small_setup(small_setup):
+    """The synthetic holograms here are point-sampled: a camera without pixel integration."""
+    return small_setup.replace(camera=hp.CameraModel(fill_factor=0.0))
+
+
+def test_pixel_integration_is_compensated():
+    setup = hp.SetUp.default().replace(shape=(256, 256))
+    obj = smooth_field((256, 256), 0.08, seed=9)
+    holo = synthetic_hologram(obj, CARRIER)
+    from holopose.simulate.hologram import _integrate_pixels
+    integrated = _integrate_pixels(torch.from_numpy(holo).float(), 1.0).numpy()
+    plain = hp.demodulate(integrated, setup, carrier_cpp=CARRIER, compensate_pixels=False)
+    fixed = hp.demodulate(integrated, setup, carrier_cpp=CARRIER)
+    assert rel_err(plain.numpy() / 10, obj) > 0.05
+    assert rel_err(fixed.numpy() / 10, obj) < 2e-3
+
+
 def rel_err(a, b):
     a, b = torch.as_tensor(np.asarray(a)), torch.as_tensor(np.asarray(b))
     return float((a - b).abs().norm() / b.abs().norm())

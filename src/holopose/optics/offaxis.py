@@ -144,7 +144,7 @@ def _crop_shape(crop: int | tuple[int, int] | None, shape: tuple[int, int]
 def demodulate(hologram: Any, setup: SetUp, *, carrier_cpp: tuple[float, float] | None = None,
                crop: int | tuple[int, int] | None = None, background: Any = None,
                reference_phase: Any = None, remove_tilt: bool = False,
-               filter_edge: float = 0.1) -> Field:
+               filter_edge: float = 0.1, compensate_pixels: bool = True) -> Field:
     """Demodulate an off-axis hologram into the complex object field at the camera plane.
 
     Steps: (optional) detection of the carrier, FFT, circular side-band filter of radius
@@ -165,6 +165,9 @@ def demodulate(hologram: Any, setup: SetUp, *, carrier_cpp: tuple[float, float] 
             calibration; applied after ``background``.
         remove_tilt: remove the best-fit phase ramp (single frames only).
         filter_edge: relative width of the filter's raised-cosine edge.
+        compensate_pixels: divide the side band by the pixel-integration transfer function
+            sinc(ff fx) sinc(ff fy) of the set-up's camera (fill factor ff), which otherwise
+            tilts the spectrum of the 2.66 px fringes.
 
     Returns:
         Field: complex64 values (H, W) (or the crop), in the units of the side band (DN), and
@@ -183,14 +186,15 @@ def demodulate(hologram: Any, setup: SetUp, *, carrier_cpp: tuple[float, float] 
     if crop is not None and (out_shape[0] < need * h or out_shape[1] < need * w):
         raise ValueError(f"crop {out_shape} is too small for the side band: it needs at least "
                          f"{math.ceil(need * h)} x {math.ceil(need * w)} pixels")
-    values = _sideband(holo, (fxc, fyc), radius, out_shape, filter_edge)
+    fill = setup.camera.fill_factor if compensate_pixels else 0.0
+    values = _sideband(holo, (fxc, fyc), radius, out_shape, filter_edge, fill)
     pixel_um = setup.pixel_um * h / out_shape[0]
     if background is not None:
         bg = as_real_image(background, name="background")
         if tuple(bg.shape) != (h, w):
             raise ValueError(f"background must have the hologram's shape {(h, w)}, got "
                              f"{tuple(bg.shape)}")
-        bg_values = _sideband(bg, (fxc, fyc), radius, out_shape, filter_edge)
+        bg_values = _sideband(bg, (fxc, fyc), radius, out_shape, filter_edge, fill)
         values = values * torch.exp(-1j * bg_values.angle())
     if reference_phase is not None:
         ref = torch.as_tensor(reference_phase, dtype=torch.float32)
@@ -207,10 +211,16 @@ def demodulate(hologram: Any, setup: SetUp, *, carrier_cpp: tuple[float, float] 
 
 
 def _sideband(holo: torch.Tensor, carrier: tuple[float, float], radius: float,
-              out_shape: tuple[int, int], edge: float) -> torch.Tensor:
+              out_shape: tuple[int, int], edge: float, fill_factor: float = 0.0
+              ) -> torch.Tensor:
     h, w = holo.shape[-2:]
     oh, ow = out_shape
     spec = torch.fft.fft2(holo - holo.mean(dim=(-2, -1), keepdim=True))
+    if fill_factor > 0:
+        fy = torch.fft.fftfreq(h, device=holo.device).reshape(-1, 1)
+        fx = torch.fft.fftfreq(w, device=holo.device).reshape(1, -1)
+        mtf = torch.sinc(fill_factor * fy) * torch.sinc(fill_factor * fx)
+        spec = spec / mtf.clamp_min(0.05)
     kx, ky = round(carrier[0] * w), round(carrier[1] * h)
     # Bring the carrier bin to DC, then keep the (oh, ow) block of frequencies around it.
     spec = torch.roll(spec, shifts=(-ky, -kx), dims=(-2, -1))

@@ -37,12 +37,16 @@ class CameraModel:
         gain_e_per_dn: photo-electrons per digital number (sets the shot-noise level).
         read_noise_e: read noise, electrons RMS.
         offset_dn: dark offset added before quantisation, DN.
+        fill_factor: linear fill factor of a pixel (0..1): the intensity is integrated over a
+            square of this fraction of the pitch (0 = point sampling). It lowers the contrast
+            of the 2.66 px fringes as sinc(ff fx) sinc(ff fy).
     """
 
     bit_depth: int = 8
     gain_e_per_dn: float = 40.0
     read_noise_e: float = 12.0
     offset_dn: float = 2.0
+    fill_factor: float = 1.0
 
     def __post_init__(self) -> None:
         _require(self.bit_depth in (8, 10, 12, 14, 16), "CameraModel.bit_depth",
@@ -53,6 +57,8 @@ class CameraModel:
                  "CameraModel.read_noise_e", "a finite number >= 0", self.read_noise_e)
         _require(_finite(self.offset_dn) and 0 <= self.offset_dn < 2 ** self.bit_depth,
                  "CameraModel.offset_dn", f"in [0, {2 ** self.bit_depth})", self.offset_dn)
+        _require(_finite(self.fill_factor) and 0 <= self.fill_factor <= 1,
+                 "CameraModel.fill_factor", "in [0, 1]", self.fill_factor)
 
     @property
     def max_dn(self) -> int:
@@ -130,8 +136,8 @@ class SetUp:
     shape: tuple[int, int] = (1024, 1024)
     reflection: bool = True
     reference_dn: float = 84.0
-    object_ratio: float = 0.10
-    envelope_radius: float = 1.2
+    object_ratio: float = 0.13
+    envelope_radius: float = 1.15
     envelope_offset: tuple[float, float] = (0.12, -0.08)
     camera: CameraModel = field(default_factory=CameraModel)
     pattern: PatternSpec = field(default_factory=PatternSpec)

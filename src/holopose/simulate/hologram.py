@@ -1,5 +1,6 @@
 """Hologram formation: reflectance -> pupil -> defocus by -Z -> off-axis interference ->
-illumination envelope -> camera.
+illumination envelope -> camera (pixel integration, shot noise, read noise, offset,
+quantisation, saturation).
 
 The object wave is computed on a padded grid so that light defocused from outside the field of
 view enters it as in the real instrument; a smooth taper in the outer padding keeps the periodic
@@ -168,6 +169,16 @@ def _reference_wave(setup: SetUp, window: Window, device: Any) -> torch.Tensor:
                        phase).to(torch.complex64)
 
 
+def _integrate_pixels(intensity: torch.Tensor, fill_factor: float) -> torch.Tensor:
+    """Average the (band-limited) intensity over each pixel's active square, exactly in
+    Fourier space: multiply by sinc(ff fx) sinc(ff fy)."""
+    h, w = intensity.shape[-2:]
+    fy = torch.fft.fftfreq(h, device=intensity.device).reshape(-1, 1)
+    fx = torch.fft.rfftfreq(w, device=intensity.device).reshape(1, -1)
+    mtf = torch.sinc(fill_factor * fy) * torch.sinc(fill_factor * fx)
+    return torch.fft.irfft2(torch.fft.rfft2(intensity) * mtf, s=(h, w)).clamp_min(0)
+
+
 def simulate_batch(setup: SetUp, poses: Sequence[Pose], *, seed: int | None | torch.Generator
                    = None, noise: bool = True, window: Window | None = None,
                    device: torch.device | str | None = None) -> torch.Tensor:
@@ -190,14 +201,22 @@ def simulate_batch(setup: SetUp, poses: Sequence[Pose], *, seed: int | None | to
         raise ValueError("poses is empty: give at least one Pose")
     win = _check_window(setup, window)
     gen = make_generator(seed)
-    reference = _reference_wave(setup, win, device)
-    envelope = illumination_envelope(setup, win, device)
-    object_scale = math.sqrt(setup.object_ratio * setup.reference_dn)
     cam = setup.camera
+    # A few extra pixels around the window keep the (periodic) pixel-integration filter's
+    # edge effects out of it.
+    guard = 8 if cam.fill_factor > 0 else 0
+    r0, c0, h, w = win
+    work = (r0 - guard, c0 - guard, h + 2 * guard, w + 2 * guard)
+    reference = _reference_wave(setup, work, device)
+    envelope = illumination_envelope(setup, work, device)
+    object_scale = math.sqrt(setup.object_ratio * setup.reference_dn)
     frames = []
     for pose in poses:
-        obj = object_field(setup, pose, window=win, device=device) * object_scale
+        obj = object_field(setup, pose, window=work, device=device) * object_scale
         intensity = (reference + obj).abs() ** 2 * envelope
+        if cam.fill_factor > 0:
+            intensity = _integrate_pixels(intensity, cam.fill_factor)
+        intensity = intensity[guard:guard + h, guard:guard + w]
         if noise:
             electrons = torch.poisson((intensity * cam.gain_e_per_dn).cpu(), generator=gen)
             electrons = electrons + cam.read_noise_e * torch.randn(
