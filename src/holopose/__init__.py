@@ -11,11 +11,17 @@ __version__ = "0.1.0"
 
 __all__ = ["SetUp", "CameraModel", "PatternSpec", "Pose", "Field", "NoCarrierError",
            "demodulate", "detect_carrier", "propagate", "reconstruct", "simulate_hologram",
-           "simulate_batch", "__version__"]
+           "simulate_batch", "estimate_z", "load_model", "autofocus", "__version__"]
 
 
 def __getattr__(name: str):  # lazy: keep `import holopose` light
     if name in ("simulate_hologram", "simulate_batch"):
         from holopose import simulate
         return getattr(simulate, name)
+    if name in ("estimate_z", "autofocus"):
+        from holopose import focus
+        return getattr(focus, name)
+    if name == "load_model":
+        from holopose.models import load_model
+        return load_model
     raise AttributeError(f"module 'holopose' has no attribute {name!r}")

@@ -60,3 +60,83 @@ def bench_simulate(*, size: int = 1024, repeats: int = 7, z_um: float = 90.0,
             "median_s_per_hologram": t_sim, "holograms_per_s": 1.0 / t_sim,
             "all_s": times, "median_fft2_s": t_fft, "ratio_to_fft2": t_sim / t_fft,
             "cpu": platform.processor() or platform.machine(), "torch": torch.__version__}
+
+
+def _latency(fn, repeats: int, warmup: int = 5) -> float:
+    for _ in range(warmup):
+        fn()
+    t, _ = _median_time(fn, repeats)
+    return t
+
+
+def bench_z(models: list[str], *, repeats: int = 50, device: str = "cpu", onnx: bool = True,
+            compile: bool = True, batch: int = 64) -> dict[str, Any]:
+    """Paper Table 2 side by side: batch-1 latency and batched throughput per architecture
+    (eager, torch.compile, ONNX Runtime), plus the classical autofocus on one hologram.
+
+    Untrained networks are timed (speed does not depend on the weights). Times in ms.
+    """
+    import tempfile
+
+    from holopose.focus.search import autofocus
+    from holopose.models.registry import ARCHITECTURES, ZModel
+    from holopose.simulate import simulate_hologram
+
+    rows = []
+    for arch in models:
+        if arch not in ARCHITECTURES:
+            raise ValueError(f"unknown architecture {arch!r}")
+        model = ZModel(arch, (-92.5, 92.5)).eval().to(device)
+        size = model.input_size
+        x1 = torch.randn(1, 1, size, size, device=device)
+        xb = torch.randn(batch if size <= 128 else 4, 1, size, size, device=device)
+        sync = torch.cuda.synchronize if device.startswith("cuda") else (lambda: None)
+        row: dict[str, Any] = {"model": arch, "input": size,
+                               "parameters": sum(p.numel() for p in model.parameters())}
+        with torch.inference_mode():
+            row["eager_ms"] = 1e3 * _latency(lambda: (model(x1), sync()), repeats)
+            tb = _latency(lambda: (model(xb), sync()), max(3, repeats // 10), warmup=2)
+            row["eager_batch"] = len(xb)
+            row["eager_throughput_per_s"] = len(xb) / tb
+            if compile:
+                try:
+                    compiled = torch.compile(model.net, dynamic=False)
+                    compiled(x1)
+                    row["compile_ms"] = 1e3 * _latency(lambda: (compiled(x1), sync()), repeats)
+                except Exception as exc:  # a missing compiler must not end the benchmark
+                    row["compile_error"] = f"{type(exc).__name__}: {str(exc)[:120]}"
+        if onnx and device == "cpu":
+            try:
+                import onnxruntime as ort
+                with tempfile.TemporaryDirectory() as tmp:
+                    path = f"{tmp}/{arch}.onnx"
+                    torch.onnx.export(model.net, (x1,), path, input_names=["crops"],
+                                      output_names=["z"], dynamo=True, optimize=True)
+                    opts = ort.SessionOptions()
+                    opts.intra_op_num_threads = torch.get_num_threads()
+                    sess = ort.InferenceSession(path, opts, providers=["CPUExecutionProvider"])
+                    feed = {"crops": x1.cpu().numpy()}
+                    row["onnx_ms"] = 1e3 * _latency(lambda: sess.run(None, feed), repeats)
+            except Exception as exc:
+                row["onnx_error"] = f"{type(exc).__name__}: {str(exc)[:120]}"
+        rows.append(row)
+    setup = SetUp.default()
+    holo = simulate_hologram(setup, Pose(x_um=50_000.0, y_um=60_000.0, z_um=33.3,
+                                         alpha_rad=0.05), seed=0)
+    t0 = time.perf_counter()
+    res = autofocus(holo, setup, z_range_um=(-250.0, 250.0))
+    classical_ms = (time.perf_counter() - t0) * 1e3
+    lines = ["| model | input | parameters | eager batch-1 (ms) | compile batch-1 (ms) | "
+             "ONNX Runtime batch-1 (ms) | eager throughput (crops/s) | x faster than "
+             "classical |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in rows:
+        best = min(v for k, v in r.items() if k in ("eager_ms", "compile_ms", "onnx_ms"))
+        lines.append(f"| {r['model']} | {r['input']} | {r['parameters']:,} | "
+                     f"{r['eager_ms']:.2f} | {r.get('compile_ms', float('nan')):.2f} | "
+                     f"{r.get('onnx_ms', float('nan')):.2f} | "
+                     f"{r['eager_throughput_per_s']:.0f} | {classical_ms / best:.0f} |")
+    lines.append(f"| classical autofocus (+-250 um, {res.evaluations} planes) | 1024 | - | "
+                 f"{classical_ms:.0f} | - | - | - | 1 |")
+    return {"benchmark": "z", "device": device, "threads": torch.get_num_threads(),
+            "rows": rows, "classical_ms": classical_ms, "classical_evaluations":
+            res.evaluations, "table": "\n".join(lines), "torch": torch.__version__}

@@ -209,7 +209,10 @@ def _parse_shard(text: str | None) -> tuple[int, int] | None:
 @click.option("--preset", type=click.Choice(["paper-full", "paper-train", "paper-val",
                                              "paper-test"]), default=None,
               help="A paper dataset (see README for sizes).")
-@click.option("--crop", type=int, default=None, help="Store only the centred CROP x CROP window.")
+@click.option("--crop", type=int, default=None, help="Store only a CROP x CROP window.")
+@click.option("--crop-position", type=click.Choice(["centre", "random"]), default="centre",
+              show_default=True, help="Where the stored window sits (random: a bank for "
+                                      "training).")
 @click.option("--alpha-rad", type=float, default=None, help="Fixed in-plane angle (dataset).")
 @click.option("--alpha-max-rad", type=float, default=0.07, show_default=True,
               help="Uniform |alpha| bound when --alpha-rad is not given.")
@@ -221,7 +224,8 @@ def _parse_shard(text: str | None) -> tuple[int, int] | None:
 @_json_opt
 @_friendly
 def simulate(out: str, pose_text: str | None, z_range: str | None, n: int | None, seed: int,
-             preset: str | None, crop: int | None, alpha_rad: float | None,
+             preset: str | None, crop: int | None, crop_position: str,
+             alpha_rad: float | None,
              alpha_max_rad: float, shard_text: str | None, no_noise: bool, overwrite: bool,
              device: str | None, setup_path: str | None, as_json: bool) -> None:
     """Simulate one hologram (--pose) or a dataset (--z-um A:B --n N, or --preset)."""
@@ -256,11 +260,15 @@ def simulate(out: str, pose_text: str | None, z_range: str | None, n: int | None
         if z_range or n:
             raise ValueError("--preset fixes Z and N; do not give --z-um or --n")
         spec = get_preset(preset, crop=crop)
+        if crop_position != "centre":
+            import dataclasses
+            spec = dataclasses.replace(spec, crop_position=crop_position)
     else:
         if z_range is None or n is None:
             raise ValueError("a dataset needs --z-um A:B and --n N (or --preset NAME); one "
                              "hologram needs --pose x,y,z,alpha")
-        spec = DatasetSpec(n, _parse_range(z_range), seed=seed, crop=crop, alpha_rad=alpha_rad,
+        spec = DatasetSpec(n, _parse_range(z_range), seed=seed, crop=crop,
+                           crop_position=crop_position, alpha_rad=alpha_rad,
                            alpha_max_rad=alpha_max_rad, noise=not no_noise)
     path = write_dataset(out_path, setup, spec, shard=_parse_shard(shard_text),
                          progress=not as_json, overwrite=overwrite, device=device)
@@ -285,6 +293,115 @@ def merge(out: str, shards: tuple[str, ...], overwrite: bool, as_json: bool) -> 
     summary.pop("setup")
     _emit(as_json, {"out": str(path), **summary},
           f"merged {len(shards)} shard(s) into {path}: {summary['n']} holograms")
+
+
+# ----------------------------------------------------------------------------------- focus
+@cli.command()
+@click.argument("file", type=click.Path(dir_okay=False))
+@click.option("--method", default="tinygedanken-1", show_default=True,
+              help="A model name or path, or 'classical'.")
+@click.option("--crops", type=int, default=None,
+              help="1 = one random crop (the paper's protocol); default: a grid of crops.")
+@click.option("--seed", type=int, default=None, help="Seed of the random crops.")
+@click.option("--z-range-um", "z_range", default=None, help="A:B (classical search range).")
+@click.option("--page", type=int, default=0, show_default=True)
+@_setup_opt
+@_json_opt
+@_friendly
+def focus(file: str, method: str, crops: int | None, seed: int | None, z_range: str | None,
+          page: int, setup_path: str | None, as_json: bool) -> None:
+    """Estimate the in-focus distance Z of hologram FILE."""
+    import warnings
+    from holopose.focus import estimate_z
+    from holopose.io import read_image
+    img = read_image(file, page=page)
+    setup = _load_setup(setup_path, img.shape)
+    rng = _parse_range(z_range) if z_range else None
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        z = estimate_z(img, setup, method=method, crops=crops, seed=seed, z_range_um=rng)
+    rec = z.as_dict()
+    rec["warnings"] = [str(w.message) for w in caught]
+    for w in caught:
+        click.echo(f"warning: {w.message}", err=True)
+    _emit(as_json, rec, f"Z = {float(z):.3f} um ({method}, {z.n_crops} crop(s), "
+                        f"{z.time_ms:.1f} ms)" + (" EXTRAPOLATED" if z.extrapolated else ""))
+
+
+# ----------------------------------------------------------------------------------- train
+@cli.command()
+@click.option("--arch", default="tinygedanken-1", show_default=True)
+@click.option("--train", "train_data", default="simulate", show_default=True,
+              help="HDF5 bank of simulated windows (holopose simulate --crop 256 "
+                   "--crop-position random), or 'simulate' for on-the-fly frames.")
+@click.option("--val", "val_data", default="simulate", show_default=True)
+@click.option("--out", required=True, type=click.Path(file_okay=False))
+@click.option("--recipe", type=click.Choice(["paper", "smoke"]), default="paper",
+              show_default=True)
+@click.option("--epochs", type=int, default=None)
+@click.option("--batch-size", type=int, default=None)
+@click.option("--lr", type=float, default=None)
+@click.option("--z-range-um", "z_range", default=None, help="Label range A:B (default: data's).")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--device", default="auto", show_default=True)
+@click.option("--threads", type=int, default=0)
+@click.option("--no-resume", is_flag=True, help="Start afresh even if a checkpoint exists.")
+@_setup_opt
+@_json_opt
+@_friendly
+def train(arch: str, train_data: str, val_data: str, out: str, recipe: str,
+          epochs: int | None, batch_size: int | None, lr: float | None, z_range: str | None,
+          seed: int, device: str, threads: int, no_resume: bool, setup_path: str | None,
+          as_json: bool) -> None:
+    """Train a Z model (resumes from OUT/checkpoint.pt). Multi-process: torchrun
+    --nproc-per-node N -m holopose.cli.main train ..."""
+    from holopose.models.train import RECIPES, TrainConfig, train as run_training
+    params = dict(RECIPES[recipe])
+    for key, value in (("epochs", epochs), ("batch_size", batch_size), ("lr", lr)):
+        if value is not None:
+            params[key] = value
+    setup = _load_setup(setup_path)
+    cfg = TrainConfig(arch=arch, out=out, train_data=train_data, val_data=val_data,
+                      z_range_um=_parse_range(z_range) if z_range else None, seed=seed,
+                      device=device, threads=threads, setup=setup.to_dict(), **params)
+    weights = run_training(cfg, resume=not no_resume, progress=not as_json)
+    _emit(as_json, {"model": str(weights), "out": out}, f"trained {arch}: {weights}")
+
+
+# -------------------------------------------------------------------------------- evaluate
+@cli.command()
+@click.argument("dataset", type=click.Path(dir_okay=False))
+@click.option("--model", "models", multiple=True, default=["tinygedanken-1"],
+              show_default=True, help="Model name/path (repeat for a table).")
+@click.option("--out", type=click.Path(file_okay=False), default=None,
+              help="Folder for errors.csv, fig3.png, table1.md.")
+@click.option("--limit", type=int, default=None, help="Only the first N holograms.")
+@click.option("--grid", type=int, default=7, show_default=True, help="Crops per axis (default "
+                                                                    "protocol).")
+@click.option("--seed", type=int, default=0, show_default=True)
+@_json_opt
+@_friendly
+def evaluate(dataset: str, models: tuple[str, ...], out: str | None, limit: int | None,
+             grid: int, seed: int, as_json: bool) -> None:
+    """Z errors on a held-out DATASET: MAE, RMSE, max, one-crop and default protocols."""
+    from holopose.models.evaluate import evaluate_models
+    rec = evaluate_models(dataset, list(models), out=out, limit=limit, grid=grid, seed=seed,
+                          progress=not as_json)
+    _emit(as_json, rec, rec["table"])
+
+
+# ---------------------------------------------------------------------------------- export
+@cli.command()
+@click.argument("model")
+@click.option("--onnx", "onnx_path", required=True, type=click.Path(dir_okay=False))
+@click.option("--batch", type=int, default=1, show_default=True)
+@_json_opt
+@_friendly
+def export(model: str, onnx_path: str, batch: int, as_json: bool) -> None:
+    """Export MODEL (name or path) to ONNX (input: standardised crops (B, 1, S, S))."""
+    from holopose.models.export import export_onnx
+    path = export_onnx(model, onnx_path, batch=batch)
+    _emit(as_json, {"onnx": str(path)}, f"wrote {path}")
 
 
 # ------------------------------------------------------------------------------------ demo
@@ -321,6 +438,24 @@ def bench_simulate_cmd(size: int, repeats: int, device: str, as_json: bool) -> N
                         f"{rec['median_s_per_hologram'] * 1e3:.0f} ms/hologram (median of "
                         f"{repeats}), {rec['holograms_per_s']:.2f} holograms/s, "
                         f"= {rec['ratio_to_fft2']:.0f} x one complex FFT2")
+
+
+@bench.command("z")
+@click.option("--models", default="tinygedanken-1,tinygedanken-2,tinygedanken-4,gedankennet,"
+              "mobilenet,tvit", show_default=True)
+@click.option("--repeats", type=int, default=50, show_default=True)
+@click.option("--device", default="cpu", show_default=True)
+@click.option("--no-onnx", is_flag=True)
+@click.option("--no-compile", is_flag=True)
+@_json_opt
+@_friendly
+def bench_z_cmd(models: str, repeats: int, device: str, no_onnx: bool, no_compile: bool,
+                as_json: bool) -> None:
+    """Z speed: batch-1 latency and throughput per model (eager, compile, ONNX), classical."""
+    from holopose.bench import bench_z
+    rec = bench_z(models.split(","), repeats=repeats, device=device, onnx=not no_onnx,
+                  compile=not no_compile)
+    _emit(as_json, rec, rec["table"])
 
 
 def main() -> None:

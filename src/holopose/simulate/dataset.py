@@ -5,6 +5,7 @@ Layout (DESIGN.md section 5):
     /poses       compound (N,) with x_um, y_um, z_um, alpha_rad, beta_rad, gamma_rad, piston_um
     /index       int64 (N,): the hologram's index in the full preset (for subsets and shards)
     /done        bool (N,): which rows are written (resuming skips those)
+    /windows     int64 (N, 4): (row0, col0, rows, cols) of each stored window in the frame
     attrs        setup (JSON), spec (JSON), window, units, holopose version, complete
 
 Hologram i is fully determined by (spec, i): its pose comes from a generator seeded with
@@ -50,7 +51,9 @@ class DatasetSpec:
         alpha_rad: fixed in-plane angle, or None.
         tilt_max_rad: |beta|, |gamma| bound (uniform).
         x_um, y_um: fixed position, or None for uniform in the encoded area.
-        crop: store only the centred (crop x crop) window instead of the full frame.
+        crop: store only a (crop x crop) window instead of the full frame.
+        crop_position: "centre" (the centred window) or "random" (a window anywhere in the
+            frame, drawn per row; stored in /windows) -- a bank of crops for training.
         noise: camera noise on.
         name: a label (the preset name).
     """
@@ -65,6 +68,7 @@ class DatasetSpec:
     x_um: float | None = None
     y_um: float | None = None
     crop: int | None = None
+    crop_position: str = "centre"
     noise: bool = True
     name: str = "custom"
 
@@ -89,6 +93,9 @@ class DatasetSpec:
         if self.crop is not None and (not isinstance(self.crop, int) or self.crop < 16):
             raise ValueError(f"DatasetSpec.crop must be an integer >= 16 or None, got "
                              f"{self.crop!r}")
+        if self.crop_position not in ("centre", "random"):
+            raise ValueError(f"DatasetSpec.crop_position must be 'centre' or 'random', got "
+                             f"{self.crop_position!r}")
         if not 0 <= self.tilt_max_rad < 0.1:
             raise ValueError(f"DatasetSpec.tilt_max_rad must be in [0, 0.1), got "
                              f"{self.tilt_max_rad!r}")
@@ -184,12 +191,17 @@ def sample_poses(setup: SetUp, spec: DatasetSpec, rows: np.ndarray | None = None
     return poses
 
 
-def _window(setup: SetUp, spec: DatasetSpec) -> tuple[int, int, int, int]:
+def _window(setup: SetUp, spec: DatasetSpec, row: int | None = None
+            ) -> tuple[int, int, int, int]:
     h, w = setup.shape
     if spec.crop is None:
         return (0, 0, h, w)
     if spec.crop > min(h, w):
         raise ValueError(f"crop {spec.crop} is larger than the hologram {setup.shape}")
+    if spec.crop_position == "random" and row is not None:
+        rng = np.random.default_rng([spec.seed, int(row), 3])
+        return (int(rng.integers(0, h - spec.crop + 1)), int(rng.integers(0, w - spec.crop + 1)),
+                spec.crop, spec.crop)
     return ((h - spec.crop) // 2, (w - spec.crop) // 2, spec.crop, spec.crop)
 
 
@@ -221,6 +233,8 @@ def _create(tmp: Path, setup: SetUp, spec: DatasetSpec, rows: np.ndarray,
         f.create_dataset("poses", shape=(len(rows),), dtype=POSE_DTYPE)
         f.create_dataset("index", data=rows.astype(np.int64))
         f.create_dataset("done", shape=(len(rows),), dtype=bool, fillvalue=False)
+        f.create_dataset("windows", data=np.asarray([_window(setup, spec, int(r)) for r in rows],
+                                                    dtype=np.int64))
         f.attrs["setup"] = json.dumps(setup.to_dict(), sort_keys=True)
         f.attrs["spec"] = spec.to_json()
         f.attrs["window"] = np.asarray(window, dtype=np.int64)
@@ -287,7 +301,8 @@ def write_dataset(out: str | os.PathLike[str], setup: SetUp, spec: DatasetSpec, 
                 noise_seed = int(np.random.SeedSequence([spec.seed, int(rows[k]), 2])
                                  .generate_state(1, dtype=np.uint64)[0] >> 1)
                 frame = simulate_batch(setup, [poses[k]], seed=noise_seed, noise=spec.noise,
-                                       window=window, device=device)[0]
+                                       window=_window(setup, spec, int(rows[k])),
+                                       device=device)[0]
                 f["holograms"][k] = frame.cpu().numpy().astype(f["holograms"].dtype)
                 p = poses[k]
                 f["poses"][k] = tuple(getattr(p, name) for name in POSE_FIELDS)
@@ -340,6 +355,7 @@ def merge_shards(out: str | os.PathLike[str], shards: Iterable[str | os.PathLike
                     for k, r in enumerate(idx):
                         dst = position[int(r)]
                         f["holograms"][dst] = s["holograms"][k]
+                        f["windows"][dst] = s["windows"][k]
                         f["poses"][dst] = s["poses"][k]
             f["done"][:] = True
             f.attrs["complete"] = True

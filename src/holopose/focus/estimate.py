@@ -1,0 +1,135 @@
+"""`estimate_z`: one entry point for learned and classical Z estimation."""
+from __future__ import annotations
+
+import math
+import time
+import warnings
+from typing import Any
+
+import numpy as np
+import torch
+
+from holopose.optics._checks import as_real_image
+from holopose.optics.setup import SetUp
+
+__all__ = ["ZEstimate", "estimate_z", "crop_grid", "random_crops"]
+
+
+class ZEstimate(float):
+    """A float (Z in um) that also carries how it was obtained.
+
+    Attributes:
+        method: model name or "classical".
+        time_ms: wall time of the estimate, ms.
+        n_crops: crops combined (learned methods).
+        spread_um: median absolute deviation of the per-crop estimates, um.
+        extrapolated: the estimate lies outside the model's training range.
+        z_range_um: the model's training range (learned) or the search range (classical).
+    """
+
+    method: str
+    time_ms: float
+    n_crops: int
+    spread_um: float
+    extrapolated: bool
+    z_range_um: tuple[float, float]
+
+    def __new__(cls, value: float, **info: Any) -> "ZEstimate":
+        obj = super().__new__(cls, value)
+        for k, v in info.items():
+            setattr(obj, k, v)
+        return obj
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"z_um": float(self), "method": self.method, "time_ms": self.time_ms,
+                "n_crops": self.n_crops, "spread_um": self.spread_um,
+                "extrapolated": self.extrapolated, "z_range_um": list(self.z_range_um)}
+
+
+def crop_grid(shape: tuple[int, int], size: int, per_axis: int) -> list[tuple[int, int]]:
+    """Top-left corners of a per_axis x per_axis grid of (size x size) crops covering a frame."""
+    h, w = shape
+    rows = np.linspace(0, h - size, per_axis).round().astype(int)
+    cols = np.linspace(0, w - size, per_axis).round().astype(int)
+    return [(int(r), int(c)) for r in rows for c in cols]
+
+
+def random_crops(shape: tuple[int, int], size: int, n: int, seed: int | None
+                 ) -> list[tuple[int, int]]:
+    rng = np.random.default_rng(seed)
+    h, w = shape
+    return [(int(rng.integers(0, h - size + 1)), int(rng.integers(0, w - size + 1)))
+            for _ in range(n)]
+
+
+_MODEL_CACHE: dict[str, Any] = {}
+
+
+def _model(method: str):
+    from holopose.models.store import load_model
+    if method not in _MODEL_CACHE:
+        _MODEL_CACHE[method] = load_model(method)
+    return _MODEL_CACHE[method]
+
+
+def estimate_z(hologram: Any, setup: SetUp, *, method: str = "tinygedanken-1",
+               crops: int | None = None, seed: int | None = None,
+               z_range_um: tuple[float, float] | None = None, grid: int = 7) -> ZEstimate:
+    """Estimate the refocus distance Z (um) of a hologram.
+
+    Args:
+        hologram: raw frame (H, W), H, W >= the model's crop (128).
+        setup: the set-up (the classical method uses it; models were trained on one).
+        method: a shipped model name ("tinygedanken-1"), a model path, or "classical".
+        crops: None (default) = the median over a ``grid`` x ``grid`` grid of crops covering
+            the frame; 1 = the paper's protocol, one random crop; k = the median of k random
+            crops. ``seed`` draws the random crops.
+        z_range_um: classical search range (default +-250 um); for models, a range to check
+            against the training range (a warning if it exceeds it).
+
+    Returns:
+        ZEstimate (a float) with the method, time, crop count, spread and extrapolation flag.
+    """
+    if not isinstance(setup, SetUp):
+        raise TypeError(f"setup must be a holopose.SetUp, got {type(setup).__name__}")
+    t0 = time.perf_counter()
+    if method == "classical":
+        from holopose.focus.search import autofocus
+        rng = z_range_um or (-250.0, 250.0)
+        res = autofocus(hologram, setup, z_range_um=rng)
+        return ZEstimate(res.z_um, method="classical", time_ms=(time.perf_counter() - t0) * 1e3,
+                         n_crops=0, spread_um=float("nan"), extrapolated=False,
+                         z_range_um=tuple(rng))
+    model = _model(method)
+    img = as_real_image(hologram)
+    size = model.input_size
+    h, w = img.shape
+    if h < size or w < size:
+        raise ValueError(f"{method} needs frames of at least {size} x {size} pixels, got "
+                         f"{h} x {w}")
+    if crops is None:
+        corners = crop_grid((h, w), size, grid)
+    else:
+        if not isinstance(crops, int) or crops < 1:
+            raise ValueError(f"crops must be None or a positive integer, got {crops!r}")
+        corners = random_crops((h, w), size, crops, seed)
+    batch = torch.stack([img[r:r + size, c:c + size] for r, c in corners])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        per_crop = model.predict_crops(batch)
+    z = float(np.median(per_crop))
+    lo, hi = model.z_range_um
+    extrapolated = not (lo <= z <= hi)
+    if extrapolated:
+        warnings.warn(f"Z = {z:.2f} um lies outside {method}'s training range {lo}..{hi} um: "
+                      f"extrapolated", stacklevel=2)
+    if z_range_um is not None and (z_range_um[0] < lo or z_range_um[1] > hi):
+        warnings.warn(f"the requested Z range {tuple(z_range_um)} um exceeds {method}'s "
+                      f"training range {lo}..{hi} um", stacklevel=2)
+    spread = float(np.median(np.abs(per_crop - z))) if len(per_crop) > 1 else 0.0
+    return ZEstimate(z, method=method, time_ms=(time.perf_counter() - t0) * 1e3,
+                     n_crops=len(corners), spread_um=spread, extrapolated=extrapolated,
+                     z_range_um=(lo, hi))
+
+
+_ = math

@@ -1,0 +1,184 @@
+"""Classical autofocus: a batched refocus sweep, then a bounded 1-D refinement and a fit."""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+
+from holopose.focus.criteria import CRITERIA
+from holopose.optics import Field, demodulate, propagate
+from holopose.optics.setup import SetUp
+
+__all__ = ["FocusResult", "refocus_stack", "sharpness_curve", "autofocus", "auto_crop"]
+
+_GOLDEN = (math.sqrt(5) - 1) / 2
+
+
+@dataclass(frozen=True)
+class FocusResult:
+    """Outcome of :func:`autofocus`.
+
+    Attributes:
+        z_um: the refocus distance of best focus, um.
+        score: criterion value there.
+        criterion: the criterion's name.
+        sweep_z_um, sweep_scores: the coarse sweep (for plots).
+        evaluations: number of refocused planes computed.
+        time_ms: wall time, ms.
+    """
+
+    z_um: float
+    score: float
+    criterion: str
+    sweep_z_um: np.ndarray = field(repr=False)
+    sweep_scores: np.ndarray = field(repr=False)
+    evaluations: int
+    time_ms: float
+
+
+def auto_crop(setup: SetUp, edge: float = 0.1) -> int | None:
+    """Smallest fast, even spectrum crop that holds the side band (None if no gain)."""
+    h, w = setup.shape
+    if h != w:
+        return None
+    need = math.ceil(2 * setup.passband_radius_cpp * (1 + edge) * h)
+    m = need + (need % 2)
+    while True:
+        k = m
+        for p in (2, 3, 5):
+            while k % p == 0:
+                k //= p
+        if k == 1 and m % 2 == 0:
+            break
+        m += 2
+    return m if m < h else None
+
+
+def refocus_stack(field: Field, z_um: Any, setup: SetUp, *,
+                  roi: tuple[int, int, int, int] | None = None,
+                  chunk: int = 16) -> torch.Tensor:
+    """Refocus one field to many distances: one FFT of the field, one kernel per plane.
+
+    Args:
+        field: the demodulated field (its ``pixel_um`` is used).
+        z_um: 1-D sequence of distances, um.
+        roi: (row0, col0, rows, cols) kept of each plane; default the whole plane.
+
+    Returns:
+        complex64 (N, rows, cols).
+    """
+    zs = torch.as_tensor(np.asarray(z_um, dtype=np.float64))
+    if zs.ndim != 1 or len(zs) == 0:
+        raise ValueError("z_um must be a non-empty 1-D sequence")
+    if field.values.ndim != 2:
+        raise ValueError(f"refocus_stack takes one (H, W) field, got {field.shape}")
+    h, w = field.values.shape
+    r0, c0, rh, rw = roi if roi is not None else (0, 0, h, w)
+    if r0 < 0 or c0 < 0 or rh < 8 or rw < 8 or r0 + rh > h or c0 + rw > w:
+        raise ValueError(f"roi {roi} must lie inside the {h} x {w} field and be >= 8 x 8")
+    spec = torch.fft.fft2(field.values)
+    from holopose.optics.propagate import transfer_function
+    out = []
+    for start in range(0, len(zs), chunk):
+        kern = transfer_function((h, w), field.pixel_um, setup.wavelength_um,
+                                 zs[start:start + chunk], device=spec.device)
+        planes = torch.fft.ifft2(spec * kern)
+        out.append(planes[:, r0:r0 + rh, c0:c0 + rw])
+    return torch.cat(out)
+
+
+def sharpness_curve(field: Field, z_um: Any, setup: SetUp, *, criterion: str =
+                    "binary-coherence", roi: tuple[int, int, int, int] | None = None,
+                    chunk: int = 16) -> np.ndarray:
+    """Criterion values (N,) over a list of refocus distances."""
+    fn = _criterion(criterion)
+    zs = np.asarray(z_um, dtype=np.float64)
+    scores = [fn(refocus_stack(field, zs[i:i + chunk], setup, roi=roi)).cpu()
+              for i in range(0, len(zs), chunk)]
+    return torch.cat(scores).numpy()
+
+
+def _criterion(name: str):
+    if name not in CRITERIA:
+        raise ValueError(f"unknown criterion {name!r}; choose one of {', '.join(CRITERIA)}")
+    return CRITERIA[name]
+
+
+def _default_roi(field: Field, setup: SetUp, z_max: float) -> tuple[int, int, int, int]:
+    h, w = field.values.shape
+    spread = z_max * setup.na / math.sqrt(1 - setup.na ** 2) / field.pixel_um
+    m = int(min(max(4, math.ceil(spread)), min(h, w) // 4))
+    return (m, m, h - 2 * m, w - 2 * m)
+
+
+def autofocus(hologram: Any, setup: SetUp, *, z_range_um: tuple[float, float] = (-250.0, 250.0),
+              step_um: float | None = None, criterion: str = "binary-coherence",
+              roi: tuple[int, int, int, int] | None = None, crop: int | None | str = "auto",
+              tol_um: float = 0.01) -> FocusResult:
+    """Find the refocus distance of best focus of a hologram (or of a demodulated Field).
+
+    1. Sweep ``z_range_um`` with ``step_um`` (default a quarter of the depth of field) and
+       take the plane with the highest ``criterion``.
+    2. Golden-section refinement of the criterion within one step either side.
+    3. A parabola through five planes around the refined optimum gives the sub-step focus.
+
+    With the default criterion (binary coherence, see :mod:`holopose.focus.criteria`) the
+    global maximum of the sweep is the true focus, not a Talbot self-image: a self-image
+    re-phases only the periodic part of the pattern, never its code.
+    """
+    t0 = time.perf_counter()
+    fn = _criterion(criterion)
+    lo, hi = (float(z) for z in z_range_um)
+    if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+        raise ValueError(f"z_range_um must be (min, max) with min < max, got {z_range_um}")
+    if isinstance(hologram, Field):
+        field = hologram
+    else:
+        crop_size = auto_crop(setup) if crop == "auto" else crop
+        field = demodulate(hologram, setup, crop=crop_size)
+    if field.values.ndim != 2:
+        raise ValueError("autofocus works on one frame at a time")
+    step = step_um if step_um is not None else setup.depth_of_field_um / 4
+    if not step > 0:
+        raise ValueError(f"step_um must be > 0, got {step_um}")
+    roi = roi or _default_roi(field, setup, max(abs(lo), abs(hi)))
+    sweep = np.arange(lo, hi + 0.5 * step, step)
+    scores = sharpness_curve(field, sweep, setup, criterion=criterion, roi=roi)
+    evaluations = len(sweep)
+    k = int(np.argmax(scores))
+
+    def score(z: float) -> float:
+        return float(fn(refocus_stack(field, [z], setup, roi=roi))[0])
+
+    a, b = max(lo, sweep[k] - step), min(hi, sweep[k] + step)
+    c, d = b - _GOLDEN * (b - a), a + _GOLDEN * (b - a)
+    fc, fd = score(c), score(d)
+    evaluations += 2
+    while b - a > tol_um:
+        if fc > fd:
+            b, d, fd = d, c, fc
+            c = b - _GOLDEN * (b - a)
+            fc = score(c)
+        else:
+            a, c, fc = c, d, fd
+            d = a + _GOLDEN * (b - a)
+            fd = score(d)
+        evaluations += 1
+    z_best = 0.5 * (a + b)
+    h = max(4 * tol_um, 0.05)
+    zs = z_best + h * np.arange(-2, 3)
+    local = sharpness_curve(field, zs, setup, criterion=criterion, roi=roi)
+    evaluations += 5
+    coef = np.polyfit(zs - z_best, local, 2)
+    if coef[0] < 0:
+        vertex = -coef[1] / (2 * coef[0])
+        if abs(vertex) <= 2 * h:
+            z_best += vertex
+    z_best = float(min(max(z_best, lo), hi))
+    return FocusResult(z_um=z_best, score=float(np.max(local)), criterion=criterion,
+                       sweep_z_um=sweep, sweep_scores=scores, evaluations=evaluations,
+                       time_ms=(time.perf_counter() - t0) * 1e3)

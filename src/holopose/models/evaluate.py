@@ -1,0 +1,120 @@
+"""Evaluation of Z models on a held-out dataset: paper Table 1 and Fig. 3."""
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+import torch
+
+from holopose.focus.estimate import crop_grid, random_crops
+from holopose.models.store import load_model
+
+__all__ = ["evaluate_models", "error_stats"]
+
+
+def error_stats(err: np.ndarray) -> dict[str, float]:
+    """MAE, RMSE, max |error| and the 95th percentile, in um and nm."""
+    a = np.abs(err)
+    return {"mae_um": float(a.mean()), "rmse_um": float(np.sqrt((a ** 2).mean())),
+            "max_um": float(a.max()), "p95_um": float(np.percentile(a, 95)), "n": int(a.size)}
+
+
+def evaluate_models(dataset: str | os.PathLike[str], models: list[str], *,
+                    out: str | os.PathLike[str] | None = None, limit: int | None = None,
+                    grid: int = 7, seed: int = 0, progress: bool = True) -> dict[str, Any]:
+    """Errors of each model on ``dataset`` (an HDF5 set of holograms with Z labels).
+
+    Two protocols per hologram: "one-crop" (the paper's: one random 128 x 128 crop, seeded by
+    (seed, row)) and "default" (the median over a grid x grid grid of crops).
+    """
+    with h5py.File(dataset, "r") as f:
+        done = f["done"][:] if "done" in f else np.ones(len(f["poses"]), bool)
+        rows = np.flatnonzero(done)
+        if limit is not None:
+            rows = rows[:limit]
+        holos = f["holograms"]
+        z_true = f["poses"]["z_um"][rows]
+        frames = np.stack([holos[int(r)] for r in rows])
+        spec = json.loads(f.attrs.get("spec", "{}"))
+    from tqdm.auto import tqdm
+    results: dict[str, Any] = {"dataset": str(dataset), "n": int(len(rows)), "spec": spec,
+                               "models": {}}
+    per_holo: dict[str, dict[str, np.ndarray]] = {}
+    for name in models:
+        model = load_model(name)
+        size = model.input_size
+        one, multi = np.empty(len(rows)), np.empty(len(rows))
+        corners_grid = crop_grid(frames.shape[-2:], size, grid)
+        import warnings
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            for k in tqdm(range(len(rows)), desc=name, unit="holo", disable=not progress):
+                img = torch.from_numpy(frames[k])
+                (r, c), = random_crops(frames.shape[-2:], size, 1, [seed, int(rows[k])])
+                corners = [(r, c)] + corners_grid
+                batch = torch.stack([img[a:a + size, b:b + size] for a, b in corners])
+                z = model.predict_crops(batch)
+                one[k], multi[k] = z[0], float(np.median(z[1:]))
+        per_holo[name] = {"one": one, "default": multi}
+        results["models"][name] = {"arch": model.arch, "z_range_um": list(model.z_range_um),
+                                   "one_crop": error_stats(one - z_true),
+                                   "default": error_stats(multi - z_true),
+                                   "default_crops": len(corners_grid)}
+    lines = ["| model | one-crop MAE (nm) | one-crop max (nm) | default MAE (nm) | "
+             "default max (nm) |", "| --- | --- | --- | --- | --- |"]
+    for name, r in results["models"].items():
+        lines.append(f"| {name} | {r['one_crop']['mae_um'] * 1e3:.0f} | "
+                     f"{r['one_crop']['max_um'] * 1e3:.0f} | {r['default']['mae_um'] * 1e3:.0f} "
+                     f"| {r['default']['max_um'] * 1e3:.0f} |")
+    results["table"] = "\n".join(lines)
+    if out is not None:
+        _write_outputs(Path(out), rows, z_true, per_holo, results)
+    return results
+
+
+def _write_outputs(out: Path, rows: np.ndarray, z_true: np.ndarray,
+                   per_holo: dict[str, dict[str, np.ndarray]], results: dict[str, Any]) -> None:
+    from holopose.optics.setup import atomic_write_bytes
+    out.mkdir(parents=True, exist_ok=True)
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    buf.write("# units: um\n")
+    header = ["row", "z_true_um"]
+    for name in per_holo:
+        header += [f"{name}_one_crop_um", f"{name}_default_um"]
+    w.writerow(header)
+    for k, r in enumerate(rows):
+        line = [int(r), f"{z_true[k]:.4f}"]
+        for name in per_holo:
+            line += [f"{per_holo[name]['one'][k]:.4f}", f"{per_holo[name]['default'][k]:.4f}"]
+        w.writerow(line)
+    atomic_write_bytes(out / "errors.csv", buf.getvalue().encode())
+    atomic_write_bytes(out / "table1.md", (results["table"] + "\n").encode())
+    atomic_write_bytes(out / "results.json", json.dumps(results, indent=2).encode())
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(1, len(per_holo), figsize=(6 * len(per_holo), 3.6), squeeze=False)
+    for ax, (name, pred) in zip(axes[0], per_holo.items()):
+        r = results["models"][name]
+        ax.plot(z_true, np.abs(pred["one"] - z_true), ".", ms=2, alpha=0.6,
+                label=f"one crop: MAE {r['one_crop']['mae_um'] * 1e3:.0f} nm, max "
+                      f"{r['one_crop']['max_um'] * 1e3:.0f} nm")
+        ax.plot(z_true, np.abs(pred["default"] - z_true), ".", ms=2, alpha=0.6,
+                label=f"{r['default_crops']} crops: MAE {r['default']['mae_um'] * 1e3:.0f} nm, "
+                      f"max {r['default']['max_um'] * 1e3:.0f} nm")
+        ax.set_xlabel("Z label (um)")
+        ax.set_ylabel("|error| (um)")
+        ax.set_title(f"{name} on {len(z_true)} test holograms")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    tmp = out / ".fig3.part.png"
+    fig.savefig(tmp, dpi=90)
+    plt.close(fig)
+    os.replace(tmp, out / "fig3.png")

@@ -1,0 +1,130 @@
+"""Architectures by name, and the model wrapper that knows its units."""
+from __future__ import annotations
+
+import warnings
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from holopose.models.baselines import MobileNetRegressor, TinyViTRegressor
+from holopose.models.gedanken import GedankenRegressor
+
+__all__ = ["ARCHITECTURES", "build_network", "ZModel", "standardise_crops"]
+
+ARCHITECTURES: dict[str, dict[str, Any]] = {
+    "tinygedanken-1": {"kind": "gedanken", "size": 128, "width": 12, "blocks": 1},
+    "tinygedanken-2": {"kind": "gedanken", "size": 128, "width": 12, "blocks": 2},
+    "tinygedanken-4": {"kind": "gedanken", "size": 128, "width": 12, "blocks": 4},
+    "gedankennet": {"kind": "gedanken", "size": 512, "width": 48, "blocks": 8, "modes": 256,
+                    "divisors": [1, 1, 2, 2, 2, 4, 4, 4], "share_first": 5},
+    "mobilenet": {"kind": "mobilenet", "size": 128},
+    "tvit": {"kind": "tvit", "size": 128},
+}
+
+
+def build_network(arch: str) -> nn.Module:
+    """The bare network of a named architecture (see :data:`ARCHITECTURES`)."""
+    if arch not in ARCHITECTURES:
+        raise ValueError(f"unknown architecture {arch!r}; choose one of "
+                         f"{', '.join(ARCHITECTURES)}")
+    cfg = dict(ARCHITECTURES[arch])
+    kind = cfg.pop("kind")
+    if kind == "gedanken":
+        return GedankenRegressor(**cfg)
+    if kind == "mobilenet":
+        return MobileNetRegressor(**cfg)
+    return TinyViTRegressor(**cfg)
+
+
+def standardise_crops(crops: torch.Tensor) -> torch.Tensor:
+    """(N, S, S) raw crops -> (N, 1, S, S) float32, zero mean and unit std per crop."""
+    x = crops.float()
+    mean = x.mean(dim=(-2, -1), keepdim=True)
+    std = x.std(dim=(-2, -1), keepdim=True).clamp_min(1e-3)
+    return ((x - mean) / std).unsqueeze(1)
+
+
+class ZModel(nn.Module):
+    """A Z regressor with its units: raw hologram crops in, Z in micrometres out.
+
+    Attributes:
+        arch: architecture name.
+        z_range_um: (min, max) of the training labels; predictions outside are
+            extrapolations (a warning is issued).
+        input_size: crop side S.
+        metadata: everything saved beside the weights (set-up, recipe, seeds, commit).
+    """
+
+    def __init__(self, arch: str, z_range_um: tuple[float, float],
+                 metadata: dict[str, Any] | None = None):
+        super().__init__()
+        self.arch = arch
+        self.net = build_network(arch)
+        self.z_range_um = (float(z_range_um[0]), float(z_range_um[1]))
+        if not self.z_range_um[0] < self.z_range_um[1]:
+            raise ValueError(f"z_range_um must be (min, max) with min < max, got {z_range_um}")
+        self.input_size = int(ARCHITECTURES[arch]["size"])
+        self.metadata = dict(metadata or {})
+
+    @property
+    def z_mid(self) -> float:
+        return 0.5 * (self.z_range_um[0] + self.z_range_um[1])
+
+    @property
+    def z_half(self) -> float:
+        return 0.5 * (self.z_range_um[1] - self.z_range_um[0])
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Standardised crops (B, 1, S, S) -> normalised Z (B,) (Z = z_mid + z_half * out)."""
+        return self.net(x)
+
+    def to_um(self, out: torch.Tensor) -> torch.Tensor:
+        return self.z_mid + self.z_half * out
+
+    def to_normalised(self, z_um: torch.Tensor) -> torch.Tensor:
+        return (z_um - self.z_mid) / self.z_half
+
+    def check_crops(self, crops: Any) -> torch.Tensor:
+        """Validate raw crops (N, S, S) or (S, S) and return them as a float tensor."""
+        s = self.input_size
+        if isinstance(crops, np.ndarray):
+            if crops.dtype.kind not in "uif":
+                raise TypeError(f"crops must be uint8/uint16/float, got dtype {crops.dtype}")
+            t = torch.from_numpy(np.ascontiguousarray(crops))
+        elif isinstance(crops, torch.Tensor):
+            if crops.is_complex() or crops.dtype == torch.bool:
+                raise TypeError(f"crops must be real numbers, got {crops.dtype}")
+            t = crops
+        else:
+            raise TypeError(f"crops must be a numpy array or torch tensor, got "
+                            f"{type(crops).__name__}")
+        if t.ndim == 2:
+            t = t[None]
+        if t.ndim != 3 or tuple(t.shape[-2:]) != (s, s):
+            raise ValueError(f"{self.arch} takes crops of {s} x {s} pixels, shaped (N, {s}, {s})"
+                             f"; got {tuple(t.shape)}")
+        t = t.float()
+        if not bool(torch.isfinite(t).all()):
+            raise ValueError("crops contain NaN or infinite values")
+        return t
+
+    @torch.inference_mode()
+    def predict_crops(self, crops: Any, *, batch_size: int = 256) -> np.ndarray:
+        """Z (um) of each raw hologram crop (N, S, S) (uint8, uint16 or float)."""
+        t = self.check_crops(crops)
+        was_training = self.training
+        self.eval()
+        device = next(self.parameters()).device
+        out = []
+        for start in range(0, len(t), batch_size):
+            x = standardise_crops(t[start:start + batch_size].to(device))
+            out.append(self.to_um(self.net(x)).cpu())
+        self.train(was_training)
+        z = torch.cat(out).double().numpy()
+        lo, hi = self.z_range_um
+        if ((z < lo) | (z > hi)).any():
+            warnings.warn(f"{int(((z < lo) | (z > hi)).sum())} prediction(s) fall outside the "
+                          f"training range {self.z_range_um} um: extrapolated", stacklevel=2)
+        return z

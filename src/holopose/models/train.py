@@ -1,0 +1,319 @@
+"""Training of the Z regressors: log-cosh loss, Adam (weight decay 1e-4), random crops.
+
+Data come from a stored bank of simulated windows (an HDF5 dataset written by `holopose
+simulate`, e.g. with --crop 256 --crop-position random) or are simulated on the fly. Every
+epoch is check-pointed atomically, so a killed run resumes losing at most the current epoch.
+Multi-process training: launch with `torchrun --nproc-per-node N -m holopose.cli.main train ...`
+(gloo on CPU, NCCL on GPUs); rank 0 writes the log, checkpoints and the model.
+"""
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import h5py
+import numpy as np
+import torch
+import torch.distributed as dist
+from torch import nn
+
+from holopose.models.registry import ARCHITECTURES, ZModel, standardise_crops
+from holopose.models.store import git_commit, save_model
+from holopose.optics.setup import SetUp
+
+__all__ = ["TrainConfig", "RECIPES", "CropBank", "SimulatedCrops", "train", "log_cosh"]
+
+
+def log_cosh(err: torch.Tensor) -> torch.Tensor:
+    """Numerically stable log(cosh(err)), elementwise."""
+    a = err.abs()
+    return a + torch.nn.functional.softplus(-2 * a) - math.log(2.0)
+
+
+@dataclass
+class TrainConfig:
+    """A training run.
+
+    Attributes:
+        arch: architecture name.
+        out: run folder (checkpoint.pt, log.csv, loss.png, model.safetensors/.json).
+        train_data: HDF5 bank of simulated windows, or "simulate" for on-the-fly frames.
+        val_data: HDF5 bank for validation (or "simulate").
+        z_range_um: label range (the model's output range); None takes the data's.
+        epochs, samples_per_epoch, val_samples, batch_size: the schedule (paper: 5000, 500,
+            16, -).
+        lr, lr_final, weight_decay: Adam with a cosine decay from lr to lr_final.
+        seed: seed of every random draw (crops, on-the-fly poses, initial weights).
+        device: "cpu", "cuda", or "auto" (CUDA when present).
+        threads: CPU threads per process (0 = torch's default).
+    """
+
+    arch: str = "tinygedanken-1"
+    out: str = "runs/tinygedanken-1"
+    train_data: str = "simulate"
+    val_data: str = "simulate"
+    z_range_um: tuple[float, float] | None = None
+    epochs: int = 5000
+    samples_per_epoch: int = 500
+    val_samples: int = 16
+    batch_size: int = 50
+    lr: float = 1e-3
+    lr_final: float = 1e-5
+    weight_decay: float = 1e-4
+    seed: int = 0
+    device: str = "auto"
+    threads: int = 0
+    setup: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.arch not in ARCHITECTURES:
+            raise ValueError(f"unknown architecture {self.arch!r}; choose one of "
+                             f"{', '.join(ARCHITECTURES)}")
+        for name in ("epochs", "samples_per_epoch", "val_samples", "batch_size"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 1:
+                raise ValueError(f"TrainConfig.{name} must be a positive integer, got {value!r}")
+        if isinstance(self.z_range_um, list):
+            self.z_range_um = tuple(self.z_range_um)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+#: The paper's recipe: 13,713 / 1,522 holograms (the paper-train / paper-val presets), 500
+#: holograms an epoch, 16 validation holograms an epoch, 5,000 epochs, log-cosh, Adam with
+#: weight decay 1e-4 (learning rate not given by the paper: 1e-3 with a cosine decay here).
+RECIPES: dict[str, dict[str, Any]] = {
+    "paper": {"epochs": 5000, "samples_per_epoch": 500, "val_samples": 16, "batch_size": 50,
+              "lr": 1e-3, "lr_final": 1e-5, "weight_decay": 1e-4},
+    "smoke": {"epochs": 2, "samples_per_epoch": 8, "val_samples": 4, "batch_size": 4},
+}
+
+
+class CropBank:
+    """Simulated windows held in memory; draws random (S x S) crops with their Z labels."""
+
+    def __init__(self, path: str | os.PathLike[str], crop: int):
+        with h5py.File(path, "r") as f:
+            if "holograms" not in f or "poses" not in f:
+                raise ValueError(f"{path} is not a holopose dataset (no /holograms, /poses)")
+            done = f["done"][:] if "done" in f else np.ones(len(f["poses"]), bool)
+            self.holograms = torch.from_numpy(f["holograms"][:][done])
+            self.z_um = torch.from_numpy(f["poses"]["z_um"][done].astype(np.float32))
+            self.setup = json.loads(f.attrs["setup"]) if "setup" in f.attrs else {}
+        h, w = self.holograms.shape[-2:]
+        if h < crop or w < crop:
+            raise ValueError(f"{path} holds {h} x {w} windows, smaller than the {crop} crop")
+        if len(self.z_um) == 0:
+            raise ValueError(f"{path} holds no finished hologram")
+        self.crop = crop
+        self.path = str(path)
+
+    def __len__(self) -> int:
+        return len(self.z_um)
+
+    @property
+    def z_range_um(self) -> tuple[float, float]:
+        return float(self.z_um.min()), float(self.z_um.max())
+
+    def sample(self, n: int, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+        idx = torch.randint(0, len(self), (n,), generator=gen)
+        h, w = self.holograms.shape[-2:]
+        r = torch.randint(0, h - self.crop + 1, (n,), generator=gen)
+        c = torch.randint(0, w - self.crop + 1, (n,), generator=gen)
+        crops = torch.stack([self.holograms[i, a:a + self.crop, b:b + self.crop]
+                             for i, a, b in zip(idx.tolist(), r.tolist(), c.tolist())])
+        return crops, self.z_um[idx]
+
+
+class SimulatedCrops:
+    """On-the-fly crops: random poses, a random (S x S) window of the full frame simulated
+    directly (the simulator renders only that window plus its defocus padding)."""
+
+    def __init__(self, setup: SetUp, crop: int, z_range_um: tuple[float, float]):
+        from holopose.simulate.dataset import DatasetSpec, _encoded_span_um
+        self.setup, self.crop = setup, crop
+        self.z_range = (float(z_range_um[0]), float(z_range_um[1]))
+        self.span = _encoded_span_um(setup, DatasetSpec(1, self.z_range))
+
+    @property
+    def z_range_um(self) -> tuple[float, float]:
+        return self.z_range
+
+    def sample(self, n: int, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+        from holopose.pattern.frame import Pose
+        from holopose.simulate.hologram import simulate_batch
+        u = torch.rand(n, 7, generator=gen, dtype=torch.float64)
+        h, w = self.setup.shape
+        lo, hi = self.span
+        crops, zs = [], []
+        for k in range(n):
+            z = self.z_range[0] + (self.z_range[1] - self.z_range[0]) * float(u[k, 0])
+            pose = Pose(x_um=lo + (hi - lo) * float(u[k, 1]), y_um=lo + (hi - lo) * float(u[k, 2]),
+                        z_um=z, alpha_rad=0.14 * (float(u[k, 3]) - 0.5),
+                        beta_rad=0.006 * (float(u[k, 4]) - 0.5),
+                        gamma_rad=0.006 * (float(u[k, 5]) - 0.5))
+            r0 = int(float(u[k, 6]) * (h - self.crop))
+            c0 = int(float(u[k, 6]) * 7919 % 1 * (w - self.crop))
+            seed = int(torch.randint(0, 2 ** 62, (1,), generator=gen))
+            crops.append(simulate_batch(self.setup, [pose], seed=seed,
+                                        window=(r0, c0, self.crop, self.crop))[0])
+            zs.append(z)
+        return torch.stack(crops), torch.tensor(zs, dtype=torch.float32)
+
+
+def _source(spec: str, crop: int, setup: SetUp, z_range: tuple[float, float] | None):
+    if spec == "simulate":
+        if z_range is None:
+            raise ValueError("on-the-fly simulation needs z_range_um")
+        return SimulatedCrops(setup, crop, z_range)
+    return CropBank(spec, crop)
+
+
+def _atomic_torch_save(obj: Any, path: Path) -> None:
+    tmp = path.with_name("." + path.name + ".part")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def _plot(log_path: Path, png: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    rows = list(csv.DictReader(line for line in log_path.open() if not line.startswith("#")))
+    if not rows:
+        return
+    ep = [int(r["epoch"]) for r in rows]
+    fig, ax = plt.subplots(1, 2, figsize=(9, 3.4))
+    ax[0].semilogy(ep, [float(r["train_loss"]) for r in rows], lw=0.8)
+    ax[0].set_xlabel("epoch")
+    ax[0].set_ylabel("train log-cosh loss (normalised Z)")
+    mae = np.array([float(r["val_mae_um"]) for r in rows])
+    ax[1].semilogy(ep, mae, lw=0.4, alpha=0.4)
+    k = max(1, len(mae) // 50)
+    if len(mae) >= k:
+        smooth = np.convolve(mae, np.ones(k) / k, mode="valid")
+        ax[1].semilogy(ep[k - 1:], smooth, lw=1.2)
+    ax[1].set_xlabel("epoch")
+    ax[1].set_ylabel("validation MAE (um)")
+    fig.tight_layout()
+    tmp = png.with_name("." + png.name + ".part.png")
+    fig.savefig(tmp, dpi=80)
+    plt.close(fig)
+    os.replace(tmp, png)
+
+
+def train(config: TrainConfig, *, resume: bool = True, progress: bool = True,
+          on_epoch: Callable[[int, dict[str, float]], None] | None = None) -> Path:
+    """Train (or resume) a run; returns the saved model's weights path."""
+    distributed = int(os.environ.get("WORLD_SIZE", "1")) > 1
+    if config.device == "auto":
+        device = "cuda" if torch.cuda.is_available() else "cpu"
+    else:
+        device = config.device
+    if distributed and not dist.is_initialized():
+        dist.init_process_group("nccl" if device.startswith("cuda") else "gloo")
+    rank = dist.get_rank() if distributed else 0
+    world = dist.get_world_size() if distributed else 1
+    if device.startswith("cuda") and distributed:
+        device = f"cuda:{int(os.environ.get('LOCAL_RANK', 0))}"
+    if config.threads:
+        torch.set_num_threads(config.threads)
+    setup = SetUp.from_dict(config.setup) if config.setup else SetUp.default()
+    size = int(ARCHITECTURES[config.arch]["size"])
+    train_src = _source(config.train_data, size, setup, config.z_range_um)
+    val_src = _source(config.val_data, size, setup, config.z_range_um or train_src.z_range_um)
+    z_range = config.z_range_um or train_src.z_range_um
+    out = Path(config.out)
+    out.mkdir(parents=True, exist_ok=True)
+    ckpt_path, log_path = out / "checkpoint.pt", out / "log.csv"
+
+    torch.manual_seed(config.seed)
+    model = ZModel(config.arch, z_range)
+    model.to(device)
+    opt = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    start = 0
+    if resume and ckpt_path.exists():
+        ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=True)
+        if ckpt.get("arch") != config.arch:
+            raise ValueError(f"{ckpt_path} holds a {ckpt.get('arch')!r} run, not "
+                             f"{config.arch!r}; use another --out or remove it")
+        model.net.load_state_dict(ckpt["model"])
+        opt.load_state_dict(ckpt["optimizer"])
+        start = int(ckpt["epoch"]) + 1
+    net: nn.Module = model
+    if distributed:
+        net = nn.parallel.DistributedDataParallel(model)
+    if rank == 0 and not log_path.exists():
+        with log_path.open("w") as fh:
+            fh.write(f"# {json.dumps({'arch': config.arch, 'z_range_um': list(z_range)})}\n")
+            fh.write("epoch,train_loss,val_mae_um,val_max_um,lr,seconds\n")
+    from tqdm.auto import tqdm
+    bar = tqdm(total=config.epochs, initial=start, unit="epoch", desc=config.arch,
+               disable=not progress or rank != 0)
+    per_rank = max(1, config.samples_per_epoch // world)
+    for epoch in range(start, config.epochs):
+        t0 = time.perf_counter()
+        lr = config.lr_final + 0.5 * (config.lr - config.lr_final) * (
+            1 + math.cos(math.pi * epoch / max(1, config.epochs - 1)))
+        for group in opt.param_groups:
+            group["lr"] = lr
+        gen = torch.Generator().manual_seed(config.seed * 1_000_003 + epoch * 131 + rank)
+        net.train()
+        losses = []
+        done = 0
+        while done < per_rank:
+            n = min(config.batch_size, per_rank - done)
+            crops, z = train_src.sample(n, gen)
+            x = standardise_crops(crops.to(device))
+            target = model.to_normalised(z.to(device))
+            loss = log_cosh(net(x) - target).mean()
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            losses.append(float(loss.detach()) * n)
+            done += n
+        train_loss = sum(losses) / per_rank
+        vgen = torch.Generator().manual_seed(config.seed * 7_000_003 + epoch)
+        crops, z = val_src.sample(config.val_samples, vgen)
+        model.eval()
+        with torch.no_grad():
+            pred = model.to_um(model(standardise_crops(crops.to(device)))).cpu()
+        err = (pred - z).abs()
+        stats = {"train_loss": train_loss, "val_mae_um": float(err.mean()),
+                 "val_max_um": float(err.max()), "lr": lr,
+                 "seconds": time.perf_counter() - t0}
+        if rank == 0:
+            _atomic_torch_save({"arch": config.arch, "epoch": epoch,
+                                "model": model.net.state_dict(),
+                                "optimizer": opt.state_dict(),
+                                "config": json.dumps(config.to_dict())}, ckpt_path)
+            with log_path.open("a") as fh:
+                fh.write(f"{epoch},{train_loss:.6g},{stats['val_mae_um']:.5g},"
+                         f"{stats['val_max_um']:.5g},{lr:.4g},{stats['seconds']:.3f}\n")
+                fh.flush()
+            if epoch % 50 == 0 or epoch == config.epochs - 1:
+                _plot(log_path, out / "loss.png")
+        if on_epoch is not None:
+            on_epoch(epoch, stats)
+        bar.update(1)
+        bar.set_postfix(loss=f"{train_loss:.3g}", val_mae=f"{stats['val_mae_um']:.3f}um")
+    bar.close()
+    weights = out / "model.safetensors"
+    if rank == 0:
+        model.metadata.update({
+            "setup": setup.to_dict(), "train_data": config.train_data,
+            "val_data": config.val_data, "recipe": config.to_dict(), "git_commit": git_commit(),
+            "loss": "log-cosh", "optimizer": "Adam", "world_size": world})
+        save_model(model, weights)
+        _plot(log_path, out / "loss.png")
+    if distributed:
+        dist.barrier()
+    return weights
