@@ -5,7 +5,8 @@ per-channel, per-mode complex (Hadamard) product on the two low-frequency corner
 -- and a 1x1 convolution, then applies a PReLU; each layer is residual. A block holds two SPAF
 layers (optionally sharing their spectral weights, as in GedankenNet's first five groups) and a
 1x1 convolution, with a residual around the block. The regression head is the paper's: a last
-1x1 convolution, adaptive average pooling to 16 x 16, flatten, a small MLP, one output (Z).
+1x1 convolution, adaptive average pooling to 16 x 16, flatten, batch normalisation (a departure
+from the paper, which does not describe one: see the head below), a small MLP, one output (Z).
 """
 from __future__ import annotations
 
@@ -25,24 +26,29 @@ class SpectralHadamard(nn.Module):
     pairs. With m = H / 2 the blocks cover the whole rfft2 grid except the Nyquist column.
     """
 
-    def __init__(self, channels: int, modes: int, size: int):
+    def __init__(self, channels: int, modes: int, size: int, init_scale: float | None = None):
         super().__init__()
         if not 1 <= modes <= size // 2:
             raise ValueError(f"modes must be in 1..{size // 2} for a {size} input, got {modes}")
         self.channels, self.modes, self.size = channels, modes, size
-        scale = 1.0 / channels
+        scale = 1.0 / channels if init_scale is None else init_scale
         self.weight = nn.Parameter(scale * torch.randn(2, channels, modes, modes, 2))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         b, c, h, w = x.shape
         m = self.modes
         spec = torch.fft.rfft2(x, norm="ortho")
-        wgt = torch.view_as_complex(self.weight)
         if 2 * m == h and m + 1 == spec.shape[-1]:
-            # The corners tile the whole rfft2 grid but its Nyquist column: one product.
-            full = torch.cat([wgt[0], wgt[1]], dim=1)
-            out = torch.cat([spec[..., :m] * full, torch.zeros_like(spec[..., m:])], dim=-1)
+            # The corners tile the whole rfft2 grid but its Nyquist column: one product, in
+            # real arithmetic (exportable to ONNX, which has no complex tensors).
+            s = torch.view_as_real(spec[..., :m])
+            wgt = torch.cat([self.weight[0], self.weight[1]], dim=1)
+            sr, si, wr, wi = s[..., 0], s[..., 1], wgt[..., 0], wgt[..., 1]
+            prod = torch.stack([sr * wr - si * wi, sr * wi + si * wr], dim=-1)
+            nyquist = torch.zeros_like(prod[..., :1, :])
+            out = torch.view_as_complex(torch.cat([prod, nyquist], dim=-2).contiguous())
         else:
+            wgt = torch.view_as_complex(self.weight)
             out = torch.zeros_like(spec)
             out[:, :, :m, :m] = spec[:, :, :m, :m] * wgt[0]
             out[:, :, h - m:, :m] = spec[:, :, h - m:, :m] * wgt[1]
@@ -81,11 +87,11 @@ class ChannelPReLU(nn.Module):
 class SPAFLayer(nn.Module):
     """PReLU(spectral(x) + conv1x1(x)) + x."""
 
-    def __init__(self, channels: int, spectral: SpectralHadamard):
+    def __init__(self, channels: int, spectral: SpectralHadamard, prelu_init: float = 0.25):
         super().__init__()
         self.spectral = spectral
         self.pointwise = Pointwise(channels, channels)
-        self.act = ChannelPReLU(channels)
+        self.act = ChannelPReLU(channels, prelu_init)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return x + self.act(self.spectral(x) + self.pointwise(x))
@@ -94,11 +100,13 @@ class SPAFLayer(nn.Module):
 class SPAFBlock(nn.Module):
     """Two SPAF layers and a 1x1 convolution, with a residual around the block."""
 
-    def __init__(self, channels: int, modes: int, size: int, share: bool):
+    def __init__(self, channels: int, modes: int, size: int, share: bool,
+                 prelu_init: float = 0.25):
         super().__init__()
         first = SpectralHadamard(channels, modes, size)
         second = first if share else SpectralHadamard(channels, modes, size)
-        self.layers = nn.Sequential(SPAFLayer(channels, first), SPAFLayer(channels, second))
+        self.layers = nn.Sequential(SPAFLayer(channels, first, prelu_init),
+                                    SPAFLayer(channels, second, prelu_init))
         self.mix = Pointwise(channels, channels)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -127,7 +135,8 @@ class GedankenRegressor(nn.Module):
 
     def __init__(self, *, size: int = 128, width: int = 12, blocks: int = 1,
                  modes: int | None = None, divisors: Sequence[int] | None = None,
-                 share_first: int = 0, head_hidden: int = 16, pool: int = 16):
+                 share_first: int = 0, head_hidden: int = 16, pool: int = 16,
+                 prelu_init: float = 0.25):
         super().__init__()
         modes = size // 2 if modes is None else modes
         divisors = list(divisors) if divisors is not None else [1] * blocks
@@ -137,11 +146,15 @@ class GedankenRegressor(nn.Module):
         self.lift = nn.Sequential(Pointwise(3, width * 2), ChannelPReLU(width * 2),
                                   Pointwise(width * 2, width))
         self.blocks = nn.Sequential(*[
-            SPAFBlock(width, max(1, modes // d), size, share=k < share_first)
+            SPAFBlock(width, max(1, modes // d), size, share=k < share_first,
+                      prelu_init=prelu_init)
             for k, d in enumerate(divisors)])
         self.last = Pointwise(width, width)
         self.pool = nn.AdaptiveAvgPool2d(pool)
-        self.head = nn.Sequential(nn.Flatten(), nn.Linear(width * pool * pool, head_hidden),
+        # BatchNorm of the pooled features: they vary by only ~10 % from crop to crop around a
+        # large mean, and without it the linear head learns nothing in a CPU-sized budget.
+        self.head = nn.Sequential(nn.Flatten(), nn.BatchNorm1d(width * pool * pool),
+                                  nn.Linear(width * pool * pool, head_hidden),
                                   ChannelPReLU(head_hidden), nn.Linear(head_hidden, 1))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -174,3 +187,77 @@ def count_parameters(model: nn.Module) -> int:
 
 
 _ = math  # keep the import for doc examples
+
+
+def physics_init(model: GedankenRegressor, *, wavelength_um: float, pixel_um: float,
+                 na: float, carrier_cpp: tuple[float, float],
+                 z_range_um: tuple[float, float]) -> GedankenRegressor:
+    """Physics-informed initial weights for a 1-block-or-more GedankenRegressor (in place).
+
+    The architecture is unchanged; only the starting point differs from a random one:
+
+    - the lift copies the hologram into every channel;
+    - in the first SPAF layer of the first block, channel k's spectral weights are the
+      side band of the off-axis carrier (a disc of radius NA / lambda around it) times the
+      angular-spectrum kernel that refocuses it to plane z_k (z_k evenly spread over
+      ``z_range_um``), and its PReLU starts as a ReLU: the layer starts as 12 refocused,
+      rectified copies of the object wave, i.e. amplitude images at 12 planes;
+    - the second SPAF layer starts as a low-pass filter (local mean of those amplitudes);
+    - the block and last 1x1 convolutions start as identities.
+
+    Training then moves every weight freely. It replaces the search for these quadratic-phase
+    spectral profiles, which random starts do not find in a CPU-sized budget.
+    """
+    import numpy as np
+    size, width = model.size, model.width
+    with torch.no_grad():
+        lift1, act, lift2 = model.lift
+        lift1.weight.zero_()
+        lift1.bias.zero_()
+        lift1.weight[:, 0] = 1.0
+        act.weight.fill_(1.0)
+        lift2.weight.zero_()
+        lift2.bias.zero_()
+        for k in range(width):
+            lift2.weight[k, k] = 1.0
+        fy = torch.fft.fftfreq(size, dtype=torch.float64)
+        fx = torch.fft.rfftfreq(size, dtype=torch.float64)
+        fyy, fxx = torch.meshgrid(fy, fx, indexing="ij")
+        radius = na / wavelength_um * pixel_um
+        dfx, dfy = fxx - carrier_cpp[0], fyy - carrier_cpp[1]
+        inside = (dfx ** 2 + dfy ** 2) <= radius ** 2
+        rho2 = (dfx ** 2 + dfy ** 2) / pixel_um ** 2
+        kz = torch.sqrt((1 / wavelength_um ** 2 - rho2).clamp_min(0))
+        planes = np.linspace(z_range_um[0], z_range_um[1], width)
+        for b, block in enumerate(model.blocks):
+            first, second = block.layers
+            block.mix.weight.zero_()
+            block.mix.bias.zero_()
+            for k in range(width):
+                block.mix.weight[k, k] = 1.0
+            if b > 0:
+                continue
+            m = first.spectral.modes
+            full = torch.zeros(width, size, m, dtype=torch.complex128)
+            for k, z in enumerate(planes):
+                kern = torch.polar(inside.double(), 2 * math.pi * z * (kz - 1 / wavelength_um))
+                full[k] = kern[:, :m]
+            full = full * 2.0
+            first.spectral.weight[0] = torch.view_as_real(full[:, :m, :m]).float()
+            first.spectral.weight[1] = torch.view_as_real(full[:, size - m:, :m]).float()
+            first.pointwise.weight.zero_()
+            first.pointwise.bias.zero_()
+            first.act.weight.zero_()
+            if second.spectral is not first.spectral:
+                low = ((fxx ** 2 + fyy ** 2) <= 0.06 ** 2).to(torch.complex128)
+                lowk = low[:, :m].unsqueeze(0).repeat(width, 1, 1)
+                second.spectral.weight[0] = torch.view_as_real(lowk[:, :m, :m]).float()
+                second.spectral.weight[1] = torch.view_as_real(lowk[:, size - m:, :m]).float()
+            second.pointwise.weight.zero_()
+            second.pointwise.bias.zero_()
+            second.act.weight.fill_(1.0)
+        model.last.weight.zero_()
+        model.last.bias.zero_()
+        for k in range(width):
+            model.last.weight[k, k] = 1.0
+    return model

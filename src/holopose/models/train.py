@@ -28,7 +28,8 @@ from holopose.models.registry import ARCHITECTURES, ZModel, standardise_crops
 from holopose.models.store import git_commit, save_model
 from holopose.optics.setup import SetUp
 
-__all__ = ["TrainConfig", "RECIPES", "CropBank", "SimulatedCrops", "train", "log_cosh"]
+__all__ = ["TrainConfig", "RECIPES", "CropBank", "SimulatedCrops", "train", "log_cosh",
+           "model_from_checkpoint"]
 
 
 def log_cosh(err: torch.Tensor) -> torch.Tensor:
@@ -53,6 +54,8 @@ class TrainConfig:
         seed: seed of every random draw (crops, on-the-fly poses, initial weights).
         device: "cpu", "cuda", or "auto" (CUDA when present).
         threads: CPU threads per process (0 = torch's default).
+        init: "physics" (spectral nets start as refocus filter banks, see
+            :func:`holopose.models.gedanken.physics_init`) or "random".
     """
 
     arch: str = "tinygedanken-1"
@@ -70,6 +73,7 @@ class TrainConfig:
     seed: int = 0
     device: str = "auto"
     threads: int = 0
+    init: str = "physics"
     setup: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -237,6 +241,12 @@ def train(config: TrainConfig, *, resume: bool = True, progress: bool = True,
 
     torch.manual_seed(config.seed)
     model = ZModel(config.arch, z_range)
+    if config.init == "physics" and ARCHITECTURES[config.arch]["kind"] == "gedanken":
+        from holopose.models.gedanken import physics_init
+        physics_init(model.net, wavelength_um=setup.wavelength_um, pixel_um=setup.pixel_um,
+                     na=setup.na, carrier_cpp=setup.carrier_cpp, z_range_um=z_range)
+    elif config.init not in ("physics", "random"):
+        raise ValueError(f"init must be 'physics' or 'random', got {config.init!r}")
     model.to(device)
     opt = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     start = 0
@@ -317,3 +327,28 @@ def train(config: TrainConfig, *, resume: bool = True, progress: bool = True,
     if distributed:
         dist.barrier()
     return weights
+
+
+def model_from_checkpoint(out: str | os.PathLike[str], *, save: bool = True) -> ZModel:
+    """The model of a run's last finished epoch (e.g. to ship a run stopped early).
+
+    With ``save``, also writes ``out/model.safetensors`` + ``.json`` with the run's metadata.
+    """
+    out = Path(out)
+    ckpt = torch.load(out / "checkpoint.pt", map_location="cpu", weights_only=True)
+    config = TrainConfig(**json.loads(ckpt["config"]))
+    z_range = config.z_range_um
+    if z_range is None:
+        raise ValueError("the run has no explicit z_range_um; cannot rebuild its model")
+    model = ZModel(config.arch, z_range)
+    model.net.load_state_dict(ckpt["model"])
+    model.eval()
+    if save:
+        setup = SetUp.from_dict(config.setup) if config.setup else SetUp.default()
+        model.metadata.update({"setup": setup.to_dict(), "train_data": config.train_data,
+                               "val_data": config.val_data, "recipe": config.to_dict(),
+                               "epochs_completed": int(ckpt["epoch"]) + 1,
+                               "git_commit": git_commit(), "loss": "log-cosh",
+                               "optimizer": "Adam"})
+        save_model(model, out / "model")
+    return model

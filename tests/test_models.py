@@ -1,0 +1,200 @@
+"""Z networks: pinned parameter counts, files, predictions, training, resume, DDP, export."""
+import json
+import os
+import pickle
+import warnings
+
+import numpy as np
+import pytest
+import torch
+
+import holopose as hp
+from holopose.models import ARCHITECTURES, ZModel, build_network, load_model, save_model
+from holopose.models.gedanken import count_parameters
+from holopose.models.train import TrainConfig, log_cosh, train
+from holopose.simulate.dataset import DatasetSpec, write_dataset
+
+PINNED = {"tinygedanken-1": 449_629, "tinygedanken-2": 843_337, "tinygedanken-4": 1_630_753,
+          "gedankennet": 39_607_537, "mobilenet": 1_069_203, "tvit": 4_000_001}
+
+
+@pytest.mark.parametrize("arch", list(PINNED))
+def test_parameter_counts_are_pinned(arch):
+    assert count_parameters(build_network(arch)) == PINNED[arch]
+
+
+@pytest.mark.parametrize("arch", ["tinygedanken-1", "tinygedanken-2", "mobilenet", "tvit"])
+def test_forward_shapes(arch):
+    net = build_network(arch).eval()
+    with torch.no_grad():
+        assert net(torch.randn(3, 1, 128, 128)).shape == (3,)
+    with pytest.raises(ValueError):
+        if arch.startswith("tiny"):
+            net(torch.randn(1, 1, 64, 64))
+        else:
+            raise ValueError("only the spectral nets check their size")
+
+
+def test_log_cosh_matches_definition():
+    x = torch.linspace(-30, 30, 101, dtype=torch.float64)
+    assert torch.allclose(log_cosh(x)[40:61], torch.log(torch.cosh(x))[40:61])
+    assert torch.isfinite(log_cosh(x)).all()
+
+
+def test_save_load_round_trip(tmp_path):
+    model = ZModel("tinygedanken-1", (-50.0, 50.0), metadata={"note": "test"})
+    path = save_model(model, tmp_path / "m")
+    assert path.suffix == ".safetensors" and (tmp_path / "m.json").exists()
+    back = load_model(tmp_path / "m")
+    assert back.z_range_um == (-50.0, 50.0) and back.metadata["note"] == "test"
+    crops = np.random.default_rng(0).integers(0, 255, (4, 128, 128), dtype=np.uint8)
+    assert np.allclose(model.predict_crops(crops), back.predict_crops(crops), atol=1e-6)
+
+
+def test_load_refuses_foreign_files(tmp_path):
+    with pytest.raises(FileNotFoundError):
+        load_model(tmp_path / "absent")
+    (tmp_path / "evil.safetensors").write_bytes(pickle.dumps({"a": 1}))
+    (tmp_path / "evil.json").write_text(json.dumps({"format": "holopose-z-model",
+                                                    "arch": "tinygedanken-1",
+                                                    "z_range_um": [0, 1]}))
+    with pytest.raises(ValueError, match="safetensors"):
+        load_model(tmp_path / "evil")
+    model = ZModel("tinygedanken-2", (0.0, 1.0))
+    save_model(model, tmp_path / "other")
+    meta = json.loads((tmp_path / "other.json").read_text())
+    meta["arch"] = "tinygedanken-1"
+    (tmp_path / "other.json").write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match="does not hold"):
+        load_model(tmp_path / "other")
+    meta["format"] = "something-else"
+    (tmp_path / "other.json").write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match="does not describe"):
+        load_model(tmp_path / "other")
+
+
+def test_predict_crops_rejects_bad_crops():
+    model = ZModel("tinygedanken-1", (-1.0, 1.0))
+    with pytest.raises(ValueError, match="128 x 128"):
+        model.predict_crops(np.zeros((2, 64, 64), np.uint8))
+    with pytest.raises(TypeError):
+        model.predict_crops(np.zeros((2, 128, 128), complex))
+    bad = np.zeros((1, 128, 128), np.float32)
+    bad[0, 3, 3] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        model.predict_crops(bad)
+
+
+def test_extrapolation_is_reported():
+    model = ZModel("tinygedanken-1", (-1.0, 1.0))
+    with torch.no_grad():
+        model.net.head[-1].bias.fill_(10.0)   # output far outside the training range
+    with pytest.warns(UserWarning, match="outside the training range"):
+        z = model.predict_crops(np.random.default_rng(0).random((2, 128, 128)))
+    assert (np.abs(z) > 1).all()
+
+
+@pytest.fixture(scope="module")
+def bank(tmp_path_factory):
+    path = tmp_path_factory.mktemp("bank") / "bank.h5"
+    write_dataset(path, hp.SetUp.default(), DatasetSpec(12, (-20.0, 20.0), seed=2, crop=160,
+                                                        crop_position="random"),
+                  progress=False)
+    return str(path)
+
+
+def smoke_config(bank, out, **kw):
+    base = dict(arch="tinygedanken-1", out=str(out), train_data=bank, val_data=bank,
+                z_range_um=(-20.0, 20.0), epochs=2, samples_per_epoch=8, val_samples=4,
+                batch_size=4, seed=0, device="cpu", threads=1)
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def test_training_writes_log_checkpoint_model_and_resumes(bank, tmp_path):
+    out = tmp_path / "run"
+    weights = train(smoke_config(bank, out), progress=False)
+    assert weights.exists() and (out / "loss.png").exists()
+    rows = [r for r in (out / "log.csv").read_text().splitlines()
+            if r and not r.startswith("#")]
+    assert rows[0].startswith("epoch,") and len(rows) == 3
+    ckpt = torch.load(out / "checkpoint.pt", weights_only=True)
+    assert ckpt["epoch"] == 1 and ckpt["arch"] == "tinygedanken-1"
+    seen = []
+    train(smoke_config(bank, out, epochs=4), progress=False,
+          on_epoch=lambda e, s: seen.append(e))
+    assert seen == [2, 3]                                   # resumed after the last epoch
+    assert len([r for r in (out / "log.csv").read_text().splitlines()
+                if r and r[0].isdigit()]) == 4
+    meta = json.loads((out / "model.json").read_text())
+    assert meta["recipe"]["weight_decay"] == 1e-4 and meta["loss"] == "log-cosh"
+    with pytest.raises(ValueError, match="holds a 'tinygedanken-1' run"):
+        train(smoke_config(bank, out, arch="tinygedanken-2", epochs=5), progress=False)
+
+
+def test_estimate_z_and_evaluate(bank, tmp_path):
+    out = tmp_path / "run"
+    weights = train(smoke_config(bank, out), progress=False)
+    setup = hp.SetUp.default().replace(shape=(256, 256))
+    holo = hp.simulate_hologram(setup, hp.Pose(x_um=40_000, y_um=40_000, z_um=5.0), seed=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        z = hp.estimate_z(holo, setup, method=str(weights), grid=3)
+        one = hp.estimate_z(holo, setup, method=str(weights), crops=1, seed=3)
+    assert isinstance(z, float) and z.n_crops == 9 and one.n_crops == 1
+    assert z.method == str(weights) and z.time_ms > 0 and isinstance(z.extrapolated, bool)
+    with pytest.raises(ValueError, match="at least 128"):
+        hp.estimate_z(holo[:100, :100], setup, method=str(weights))
+    from holopose.models.evaluate import evaluate_models
+    res = evaluate_models(bank, [str(weights)], out=tmp_path / "eval", grid=2, progress=False)
+    r = res["models"][str(weights)]
+    assert r["one_crop"]["n"] == 12 and r["default"]["max_um"] >= r["default"]["mae_um"]
+    for name in ("errors.csv", "fig3.png", "table1.md", "results.json"):
+        assert (tmp_path / "eval" / name).exists()
+
+
+def _ddp_worker(rank, world, bank, out, port):
+    os.environ.update({"MASTER_ADDR": "127.0.0.1", "MASTER_PORT": str(port),
+                       "RANK": str(rank), "WORLD_SIZE": str(world), "LOCAL_RANK": str(rank)})
+    torch.set_num_threads(1)
+    train(smoke_config(bank, out, epochs=1, samples_per_epoch=8), progress=False)
+    import torch.distributed as dist
+    state = [p.detach().clone() for p in load_model(os.path.join(out, "model")).parameters()] \
+        if rank == 0 else None
+    dist.destroy_process_group()
+    if rank == 0:
+        torch.save(state, os.path.join(out, "rank0.pt"))
+
+
+def test_distributed_training_with_gloo(bank, tmp_path):
+    import socket
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    torch.multiprocessing.spawn(_ddp_worker, args=(2, bank, str(tmp_path), port), nprocs=2,
+                                join=True)
+    assert (tmp_path / "model.safetensors").exists()
+    meta = json.loads((tmp_path / "model.json").read_text())
+    assert meta["world_size"] == 2
+
+
+def test_onnx_export_matches_torch(bank, tmp_path):
+    pytest.importorskip("onnxruntime")
+    import onnxruntime as ort
+    from holopose.models.export import export_onnx
+    model = ZModel("tinygedanken-1", (-20.0, 20.0)).eval()
+    save_model(model, tmp_path / "m")
+    path = export_onnx(tmp_path / "m", tmp_path / "m.onnx")
+    x = torch.randn(1, 1, 128, 128)
+    sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    got = sess.run(None, {"crops": x.numpy()})[0]
+    with torch.no_grad():
+        want = model.net(x).numpy()
+    assert np.allclose(got, want, atol=1e-4)
+
+
+def test_architectures_are_listed():
+    assert {"tinygedanken-1", "tinygedanken-2", "tinygedanken-4", "gedankennet", "mobilenet",
+            "tvit"} <= set(ARCHITECTURES)
+    with pytest.raises(ValueError, match="unknown architecture"):
+        build_network("resnet")
