@@ -29,7 +29,7 @@ from holopose.models.store import git_commit, save_model
 from holopose.optics.setup import SetUp
 
 __all__ = ["TrainConfig", "RECIPES", "CropBank", "SimulatedCrops", "train", "log_cosh",
-           "model_from_checkpoint"]
+           "model_from_checkpoint", "recalibrate_batchnorm"]
 
 
 def log_cosh(err: torch.Tensor) -> torch.Tensor:
@@ -214,6 +214,36 @@ def _plot(log_path: Path, png: Path) -> None:
     os.replace(tmp, png)
 
 
+def recalibrate_batchnorm(model: ZModel, source: Any, *, samples: int = 2048, batch: int = 32,
+                          seed: int = 12345, device: str = "cpu") -> int:
+    """Replace BatchNorm running statistics by population statistics of ``samples`` training
+    crops at the final weights (the running averages lag behind a fast-moving network).
+
+    Returns the number of BatchNorm layers recalibrated.
+    """
+    layers = [m for m in model.modules() if isinstance(m, nn.modules.batchnorm._BatchNorm)]
+    if not layers:
+        return 0
+    saved = [(m.momentum,) for m in layers]
+    for m in layers:
+        m.reset_running_stats()
+        m.momentum = None  # cumulative average
+    gen = torch.Generator().manual_seed(seed)
+    was_training = model.training
+    model.train()
+    with torch.no_grad():
+        done = 0
+        while done < samples:
+            n = min(batch, samples - done)
+            crops, _ = source.sample(n, gen)
+            model(standardise_crops(crops.to(device)))
+            done += n
+    for m, (momentum,) in zip(layers, saved):
+        m.momentum = momentum
+    model.train(was_training)
+    return len(layers)
+
+
 def train(config: TrainConfig, *, resume: bool = True, progress: bool = True,
           on_epoch: Callable[[int, dict[str, float]], None] | None = None) -> Path:
     """Train (or resume) a run; returns the saved model's weights path."""
@@ -318,10 +348,14 @@ def train(config: TrainConfig, *, resume: bool = True, progress: bool = True,
     bar.close()
     weights = out / "model.safetensors"
     if rank == 0:
+        recalibrate_batchnorm(model, train_src, samples=min(2048, 64 * config.batch_size),
+                              device=device)
         model.metadata.update({
             "setup": setup.to_dict(), "train_data": config.train_data,
             "val_data": config.val_data, "recipe": config.to_dict(), "git_commit": git_commit(),
-            "loss": "log-cosh", "optimizer": "Adam", "world_size": world})
+            "loss": "log-cosh", "optimizer": "Adam", "world_size": world,
+            "epochs_completed": config.epochs,
+            "batchnorm": "recalibrated on training crops at the final weights"})
         save_model(model, weights)
         _plot(log_path, out / "loss.png")
     if distributed:
@@ -342,13 +376,16 @@ def model_from_checkpoint(out: str | os.PathLike[str], *, save: bool = True) -> 
         raise ValueError("the run has no explicit z_range_um; cannot rebuild its model")
     model = ZModel(config.arch, z_range)
     model.net.load_state_dict(ckpt["model"])
+    setup = SetUp.from_dict(config.setup) if config.setup else SetUp.default()
+    size = int(ARCHITECTURES[config.arch]["size"])
+    recalibrate_batchnorm(model, _source(config.train_data, size, setup, z_range))
     model.eval()
     if save:
-        setup = SetUp.from_dict(config.setup) if config.setup else SetUp.default()
         model.metadata.update({"setup": setup.to_dict(), "train_data": config.train_data,
                                "val_data": config.val_data, "recipe": config.to_dict(),
                                "epochs_completed": int(ckpt["epoch"]) + 1,
                                "git_commit": git_commit(), "loss": "log-cosh",
-                               "optimizer": "Adam"})
+                               "optimizer": "Adam", "batchnorm": "recalibrated on 2048 "
+                               "training crops at the final weights"})
         save_model(model, out / "model")
     return model
