@@ -321,6 +321,10 @@ def train(config: TrainConfig, *, resume: bool = True, progress: bool = True,
             losses.append(float(loss.detach()) * n)
             done += n
         train_loss = sum(losses) / per_rank
+        # Running BatchNorm statistics lag behind the weights: refresh them on a few training
+        # crops first, so the logged validation means what the saved model will do.
+        recalibrate_batchnorm(model, train_src, samples=8 * config.batch_size,
+                              batch=config.batch_size, seed=epoch, device=device)
         vgen = torch.Generator().manual_seed(config.seed * 7_000_003 + epoch)
         crops, z = val_src.sample(config.val_samples, vgen)
         model.eval()
