@@ -198,3 +198,19 @@ def test_architectures_are_listed():
             "tvit"} <= set(ARCHITECTURES)
     with pytest.raises(ValueError, match="unknown architecture"):
         build_network("resnet")
+
+
+def test_on_the_fly_simulated_training(tmp_path):
+    cfg = TrainConfig(arch="tinygedanken-1", out=str(tmp_path / "fly"), train_data="simulate",
+                      val_data="simulate", z_range_um=(-10.0, 10.0), epochs=1,
+                      samples_per_epoch=4, val_samples=2, batch_size=2, device="cpu",
+                      threads=1)
+    weights = train(cfg, progress=False)
+    model = load_model(weights)
+    assert model.z_range_um == (-10.0, 10.0) and model.metadata["train_data"] == "simulate"
+    from holopose.models.train import SimulatedCrops
+    src = SimulatedCrops(hp.SetUp.default(), 128, (-10.0, 10.0))
+    a = src.sample(2, torch.Generator().manual_seed(3))
+    b = src.sample(2, torch.Generator().manual_seed(3))
+    assert torch.equal(a[0], b[0]) and a[0].shape == (2, 128, 128)
+    assert float(a[1].min()) >= -10 and float(a[1].max()) <= 10

@@ -110,8 +110,12 @@ def bench_z(models: list[str], *, repeats: int = 50, device: str = "cpu", onnx: 
                 import onnxruntime as ort
                 with tempfile.TemporaryDirectory() as tmp:
                     path = f"{tmp}/{arch}.onnx"
-                    torch.onnx.export(model.net, (x1,), path, input_names=["crops"],
-                                      output_names=["z"], dynamo=True, optimize=True)
+                    import contextlib
+                    import io
+                    # The exporter prints its progress on stdout: keep --json output clean.
+                    with contextlib.redirect_stdout(io.StringIO()):
+                        torch.onnx.export(model.net, (x1,), path, input_names=["crops"],
+                                          output_names=["z"], dynamo=True, optimize=True)
                     opts = ort.SessionOptions()
                     opts.intra_op_num_threads = torch.get_num_threads()
                     sess = ort.InferenceSession(path, opts, providers=["CPUExecutionProvider"])

@@ -32,8 +32,11 @@ def export_onnx(model: str | os.PathLike[str], path: str | os.PathLike[str], *,
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name("." + path.name + ".part")
-    torch.onnx.export(zmodel.net, (dummy,), str(tmp), input_names=["crops"],
-                      output_names=["z_normalised"], dynamo=True, optimize=True)
+    import contextlib
+    import io
+    with contextlib.redirect_stdout(io.StringIO()):  # the exporter prints progress
+        torch.onnx.export(zmodel.net, (dummy,), str(tmp), input_names=["crops"],
+                          output_names=["z_normalised"], dynamo=True, optimize=True)
     import onnx
     proto = onnx.load(str(tmp))
     for key, value in (("arch", zmodel.arch), ("z_mid_um", str(zmodel.z_mid)),

@@ -154,7 +154,7 @@ class SimulatedCrops:
     def sample(self, n: int, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
         from holopose.pattern.frame import Pose
         from holopose.simulate.hologram import simulate_batch
-        u = torch.rand(n, 7, generator=gen, dtype=torch.float64)
+        u = torch.rand(n, 8, generator=gen, dtype=torch.float64)
         h, w = self.setup.shape
         lo, hi = self.span
         crops, zs = [], []
@@ -165,7 +165,7 @@ class SimulatedCrops:
                         beta_rad=0.006 * (float(u[k, 4]) - 0.5),
                         gamma_rad=0.006 * (float(u[k, 5]) - 0.5))
             r0 = int(float(u[k, 6]) * (h - self.crop))
-            c0 = int(float(u[k, 6]) * 7919 % 1 * (w - self.crop))
+            c0 = int(float(u[k, 7]) * (w - self.crop))
             seed = int(torch.randint(0, 2 ** 62, (1,), generator=gen))
             crops.append(simulate_batch(self.setup, [pose], seed=seed,
                                         window=(r0, c0, self.crop, self.crop))[0])
