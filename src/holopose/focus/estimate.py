@@ -1,7 +1,6 @@
 """`estimate_z`: one entry point for learned and classical Z estimation."""
 from __future__ import annotations
 
-import math
 import time
 import warnings
 from typing import Any
@@ -131,5 +130,3 @@ def estimate_z(hologram: Any, setup: SetUp, *, method: str = "tinygedanken-1",
                      n_crops=len(corners), spread_um=spread, extrapolated=extrapolated,
                      z_range_um=(lo, hi))
 
-
-_ = math

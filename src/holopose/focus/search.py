@@ -10,7 +10,8 @@ import numpy as np
 import torch
 
 from holopose.focus.criteria import CRITERIA
-from holopose.optics import Field, demodulate, propagate
+from holopose.optics import Field, demodulate
+from holopose.optics.propagate import transfer_function
 from holopose.optics.setup import SetUp
 
 __all__ = ["FocusResult", "refocus_stack", "sharpness_curve", "autofocus", "auto_crop"]
@@ -81,7 +82,6 @@ def refocus_stack(field: Field, z_um: Any, setup: SetUp, *,
     if r0 < 0 or c0 < 0 or rh < 8 or rw < 8 or r0 + rh > h or c0 + rw > w:
         raise ValueError(f"roi {roi} must lie inside the {h} x {w} field and be >= 8 x 8")
     spec = torch.fft.fft2(field.values)
-    from holopose.optics.propagate import transfer_function
     out = []
     for start in range(0, len(zs), chunk):
         kern = transfer_function((h, w), field.pixel_um, setup.wavelength_um,

@@ -26,13 +26,12 @@ class SpectralHadamard(nn.Module):
     pairs. With m = H / 2 the blocks cover the whole rfft2 grid except the Nyquist column.
     """
 
-    def __init__(self, channels: int, modes: int, size: int, init_scale: float | None = None):
+    def __init__(self, channels: int, modes: int, size: int):
         super().__init__()
         if not 1 <= modes <= size // 2:
             raise ValueError(f"modes must be in 1..{size // 2} for a {size} input, got {modes}")
         self.channels, self.modes, self.size = channels, modes, size
-        scale = 1.0 / channels if init_scale is None else init_scale
-        self.weight = nn.Parameter(scale * torch.randn(2, channels, modes, modes, 2))
+        self.weight = nn.Parameter(torch.randn(2, channels, modes, modes, 2) / channels)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         b, c, h, w = x.shape
@@ -73,25 +72,14 @@ class Pointwise(nn.Module):
         return y.reshape(b, -1, h, w)
 
 
-class ChannelPReLU(nn.Module):
-    """PReLU with one slope per channel: ``nn.PReLU(C)``'s maths and parameter name."""
-
-    def __init__(self, channels: int, init: float = 0.25):
-        super().__init__()
-        self.weight = nn.Parameter(torch.full((channels,), init))
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return torch.nn.functional.prelu(x, self.weight)
-
-
 class SPAFLayer(nn.Module):
     """PReLU(spectral(x) + conv1x1(x)) + x."""
 
-    def __init__(self, channels: int, spectral: SpectralHadamard, prelu_init: float = 0.25):
+    def __init__(self, channels: int, spectral: SpectralHadamard):
         super().__init__()
         self.spectral = spectral
         self.pointwise = Pointwise(channels, channels)
-        self.act = ChannelPReLU(channels, prelu_init)
+        self.act = nn.PReLU(channels)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return x + self.act(self.spectral(x) + self.pointwise(x))
@@ -100,13 +88,11 @@ class SPAFLayer(nn.Module):
 class SPAFBlock(nn.Module):
     """Two SPAF layers and a 1x1 convolution, with a residual around the block."""
 
-    def __init__(self, channels: int, modes: int, size: int, share: bool,
-                 prelu_init: float = 0.25):
+    def __init__(self, channels: int, modes: int, size: int, share: bool):
         super().__init__()
         first = SpectralHadamard(channels, modes, size)
         second = first if share else SpectralHadamard(channels, modes, size)
-        self.layers = nn.Sequential(SPAFLayer(channels, first, prelu_init),
-                                    SPAFLayer(channels, second, prelu_init))
+        self.layers = nn.Sequential(SPAFLayer(channels, first), SPAFLayer(channels, second))
         self.mix = Pointwise(channels, channels)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -135,19 +121,17 @@ class GedankenRegressor(nn.Module):
 
     def __init__(self, *, size: int = 128, width: int = 12, blocks: int = 1,
                  modes: int | None = None, divisors: Sequence[int] | None = None,
-                 share_first: int = 0, head_hidden: int = 16, pool: int = 16,
-                 prelu_init: float = 0.25):
+                 share_first: int = 0, head_hidden: int = 16, pool: int = 16):
         super().__init__()
         modes = size // 2 if modes is None else modes
         divisors = list(divisors) if divisors is not None else [1] * blocks
         if len(divisors) != blocks:
             raise ValueError(f"{blocks} blocks need {blocks} mode divisors, got {divisors}")
         self.size, self.width = size, width
-        self.lift = nn.Sequential(Pointwise(3, width * 2), ChannelPReLU(width * 2),
+        self.lift = nn.Sequential(Pointwise(3, width * 2), nn.PReLU(width * 2),
                                   Pointwise(width * 2, width))
         self.blocks = nn.Sequential(*[
-            SPAFBlock(width, max(1, modes // d), size, share=k < share_first,
-                      prelu_init=prelu_init)
+            SPAFBlock(width, max(1, modes // d), size, share=k < share_first)
             for k, d in enumerate(divisors)])
         self.last = Pointwise(width, width)
         self.pool = nn.AdaptiveAvgPool2d(pool)
@@ -155,7 +139,7 @@ class GedankenRegressor(nn.Module):
         # large mean, and without it the linear head learns nothing in a CPU-sized budget.
         self.head = nn.Sequential(nn.Flatten(), nn.BatchNorm1d(width * pool * pool),
                                   nn.Linear(width * pool * pool, head_hidden),
-                                  ChannelPReLU(head_hidden), nn.Linear(head_hidden, 1))
+                                  nn.PReLU(head_hidden), nn.Linear(head_hidden, 1))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if x.ndim != 4 or x.shape[1] != 1 or x.shape[-1] != self.size or x.shape[-2] != self.size:
@@ -169,24 +153,15 @@ class GedankenRegressor(nn.Module):
 
 def parameter_table(model: nn.Module) -> list[tuple[str, int]]:
     """(top-level module name, parameter count) rows, for the README table."""
-    rows = []
-    for name, child in model.named_children():
-        seen = set()
-        n = 0
-        for p in child.parameters():
-            if id(p) not in seen:
-                seen.add(id(p))
-                n += p.numel()
-        rows.append((name, n))
-    return rows
+    # parameters() yields a shared tensor once, so shared spectral weights count once.
+    return [(name, sum(p.numel() for p in child.parameters()))
+            for name, child in model.named_children()]
 
 
 def count_parameters(model: nn.Module) -> int:
     """Distinct parameters (shared weights counted once)."""
     return sum(p.numel() for p in model.parameters())
 
-
-_ = math  # keep the import for doc examples
 
 
 def physics_init(model: GedankenRegressor, *, wavelength_um: float, pixel_um: float,
@@ -216,10 +191,10 @@ def physics_init(model: GedankenRegressor, *, wavelength_um: float, pixel_um: fl
         lift1.bias.zero_()
         lift1.weight[:, 0] = 1.0
         act.weight.fill_(1.0)
+        eye = torch.eye(width)
         lift2.weight.zero_()
         lift2.bias.zero_()
-        for k in range(width):
-            lift2.weight[k, k] = 1.0
+        lift2.weight[:, :width] = eye
         fy = torch.fft.fftfreq(size, dtype=torch.float64)
         fx = torch.fft.rfftfreq(size, dtype=torch.float64)
         fyy, fxx = torch.meshgrid(fy, fx, indexing="ij")
@@ -231,10 +206,8 @@ def physics_init(model: GedankenRegressor, *, wavelength_um: float, pixel_um: fl
         planes = np.linspace(z_range_um[0], z_range_um[1], width)
         for b, block in enumerate(model.blocks):
             first, second = block.layers
-            block.mix.weight.zero_()
+            block.mix.weight.copy_(eye)
             block.mix.bias.zero_()
-            for k in range(width):
-                block.mix.weight[k, k] = 1.0
             if b > 0:
                 continue
             m = first.spectral.modes
@@ -256,8 +229,6 @@ def physics_init(model: GedankenRegressor, *, wavelength_um: float, pixel_um: fl
             second.pointwise.weight.zero_()
             second.pointwise.bias.zero_()
             second.act.weight.fill_(1.0)
-        model.last.weight.zero_()
+        model.last.weight.copy_(eye)
         model.last.bias.zero_()
-        for k in range(width):
-            model.last.weight[k, k] = 1.0
     return model

@@ -8,7 +8,6 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-import torch
 from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
@@ -105,5 +104,3 @@ def load_model(name_or_path: str | os.PathLike[str], *, device: str | None = Non
         model.to(device)
     return model
 
-
-_ = torch
