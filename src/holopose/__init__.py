@@ -1,17 +1,19 @@
 """holopose: 3D pose of a micro-encoded pseudo-periodic pattern from off-axis digital holograms.
 
 Public entry points: :class:`SetUp`, :class:`Pose`, :class:`Field`, :func:`demodulate`,
-:func:`propagate`, :func:`reconstruct`, :func:`simulate_hologram`, :func:`simulate_batch`.
+:func:`propagate`, :func:`reconstruct`, :func:`simulate_hologram`, :func:`simulate_batch`, :func:`estimate_z`,
+:func:`decode_pattern`.
 """
 from holopose.optics import (CameraModel, Field, NoCarrierError, PatternSpec, SetUp, demodulate,
                              detect_carrier, propagate, reconstruct)
-from holopose.pattern import Pose
+from holopose.pattern import PatternPose, Pose, decode_pattern
 
 __version__ = "0.1.0"
 
 __all__ = ["SetUp", "CameraModel", "PatternSpec", "Pose", "Field", "NoCarrierError",
            "demodulate", "detect_carrier", "propagate", "reconstruct", "simulate_hologram",
-           "simulate_batch", "estimate_z", "load_model", "autofocus", "__version__"]
+           "simulate_batch", "estimate_z", "load_model", "autofocus", "decode_pattern",
+           "PatternPose", "__version__"]
 
 
 def __getattr__(name: str):  # lazy: keep `import holopose` light

@@ -12,7 +12,7 @@ from holopose.optics.setup import SetUp
 from holopose.pattern.frame import Pose
 from holopose.simulate.hologram import simulate_batch
 
-__all__ = ["bench_simulate"]
+__all__ = ["bench_simulate", "bench_z", "bench_xy"]
 
 
 def _median_time(fn, repeats: int) -> tuple[float, list[float]]:
@@ -144,3 +144,47 @@ def bench_z(models: list[str], *, repeats: int = 50, device: str = "cpu", onnx: 
     return {"benchmark": "z", "device": device, "threads": torch.get_num_threads(),
             "rows": rows, "classical_ms": classical_ms, "classical_evaluations":
             res.evaluations, "table": "\n".join(lines), "torch": torch.__version__}
+
+
+def bench_xy(*, size: int = 1024, repeats: int = 21, threads: int | None = None,
+             seed: int = 0) -> dict[str, Any]:
+    """Time of :func:`holopose.pattern.decode_pattern` on a (size x size) view of the default
+    pattern: an intensity image (uint16, shot noise) and a complex in-focus field.
+
+    Returns median seconds per decode for each input, and the median time of one complex
+    (size x size) FFT measured in the same process, with the ratios.
+    """
+    import numpy as np
+
+    from holopose.pattern.decode import decode_pattern
+    from holopose.simulate.views import render_view
+    if threads:
+        torch.set_num_threads(threads)
+    setup = SetUp.default()
+    rng = np.random.default_rng(seed)
+    p, bits = setup.pattern.period_um, setup.pattern.code_bits
+    pose = Pose(x_um=50_000.0, y_um=60_000.0, alpha_rad=0.3)
+    view = render_view(setup, pose, size, rng=rng, kind="clean")
+    image = np.clip(view.data, 0, 65535).astype(np.uint16)
+    field = render_view(setup, pose, size, rng=rng, kind="field").data
+    x = torch.randn(size, size, dtype=torch.complex64)
+    results: dict[str, Any] = {"size": size, "repeats": repeats,
+                               "threads": torch.get_num_threads(),
+                               "cpu": platform.processor() or platform.machine()}
+    for _ in range(3):
+        torch.fft.fft2(x)
+    fft_s, _ = _median_time(lambda: torch.fft.fft2(x), repeats)
+    results["fft2_s"] = fft_s
+    for name, data in (("image", image), ("field", field)):
+        res = decode_pattern(data, period_um=p, code_bits=bits)
+        if not res.decoded:
+            raise RuntimeError(f"bench view not decoded: {res.reason}")
+        for _ in range(2):
+            decode_pattern(data, period_um=p, code_bits=bits)
+        med, _ = _median_time(lambda: decode_pattern(data, period_um=p, code_bits=bits),
+                              repeats)
+        results[f"{name}_s"] = med
+        results[f"{name}_ratio_to_fft2"] = med / fft_s
+        results[f"{name}_error_nm"] = [(res.x_um - view.truth.x_um) * 1e3,
+                                       (res.y_um - view.truth.y_um) * 1e3]
+    return results

@@ -1,4 +1,5 @@
-"""`holopose` command line: info, reconstruct, simulate, merge, demo, bench."""
+"""`holopose` command line: info, reconstruct, simulate, merge, focus, decode, train, evaluate,
+export, demo, bench."""
 from __future__ import annotations
 
 import functools
@@ -328,6 +329,56 @@ def focus(file: str, method: str, crops: int | None, seed: int | None, z_range: 
                         f"{z.time_ms:.1f} ms)" + (" EXTRAPOLATED" if z.extrapolated else ""))
 
 
+# ---------------------------------------------------------------------------------- decode
+@cli.command()
+@click.argument("file", type=click.Path(dir_okay=False))
+@click.option("--z-um", type=float, default=None,
+              help="FILE is a hologram: reconstruct it at Z (um) first. Without it, FILE is "
+                   "an in-focus image decoded as it is.")
+@click.option("--period-um", type=float, default=None, help="Pattern period P (default: the "
+              "set-up's).")
+@click.option("--code-bits", type=int, default=None, help="Code depth N (default: the set-up's).")
+@click.option("--pixel-um", type=float, default=None, help="Expected pixel size: refuse a "
+              "decode whose measured pixel size differs by more than 3 %.")
+@click.option("--detect-carrier", is_flag=True, help="Detect the off-axis carrier on FILE "
+              "instead of using the set-up's (the detected one absorbs the target's tilt, which "
+              "then shifts the refocused image by Z tan(2 tilt)).")
+@click.option("--page", type=int, default=0, show_default=True)
+@_setup_opt
+@_json_opt
+@_friendly
+def decode(file: str, z_um: float | None, period_um: float | None, code_bits: int | None,
+           pixel_um: float | None, detect_carrier: bool, page: int, setup_path: str | None,
+           as_json: bool) -> None:
+    """Absolute X, Y and alpha of the megarena pattern in FILE."""
+    import time
+    from holopose.io import read_image
+    from holopose.pattern.decode import decode_pattern
+    img = read_image(file, page=page)
+    setup = _load_setup(setup_path, img.shape[-2:])
+    t0 = time.perf_counter()
+    data: Any = img
+    if z_um is not None:
+        from holopose.optics import reconstruct as _reconstruct
+        carrier = None if detect_carrier else setup.carrier_cpp
+        data = _reconstruct(img, setup, z_um, carrier_cpp=carrier)
+        if pixel_um is None:
+            pixel_um = setup.pixel_um
+    res = decode_pattern(data, period_um=period_um or setup.pattern.period_um,
+                         code_bits=code_bits or setup.pattern.code_bits, pixel_um=pixel_um)
+    rec = res.to_dict()
+    rec.pop("details", None)
+    rec["time_ms"] = (time.perf_counter() - t0) * 1e3
+    rec["reconstructed_at_z_um"] = z_um
+    if res.decoded:
+        text = (f"X = {res.x_um:.4f} um, Y = {res.y_um:.4f} um, alpha = {res.alpha_rad:.6f} rad,"
+                f" pixel {res.pixel_um:.5f} um ({res.bits_read} bits, margin {res.margin:.1f}, "
+                f"{rec['time_ms']:.0f} ms)")
+    else:
+        text = f"not decoded: {res.reason}"
+    _emit(as_json, rec, text)
+
+
 # ----------------------------------------------------------------------------------- train
 @cli.command()
 @click.option("--arch", default="tinygedanken-1", show_default=True)
@@ -456,6 +507,23 @@ def bench_z_cmd(models: str, repeats: int, device: str, no_onnx: bool, no_compil
     rec = bench_z(models.split(","), repeats=repeats, device=device, onnx=not no_onnx,
                   compile=not no_compile)
     _emit(as_json, rec, rec["table"])
+
+
+@bench.command("xy")
+@click.option("--size", type=int, default=1024, show_default=True)
+@click.option("--repeats", type=int, default=21, show_default=True)
+@click.option("--threads", type=int, default=None, help="torch threads (default: torch's).")
+@_json_opt
+@_friendly
+def bench_xy_cmd(size: int, repeats: int, threads: int | None, as_json: bool) -> None:
+    """XY/alpha decoding time per (SIZE x SIZE) image and field, against one complex FFT."""
+    from holopose.bench import bench_xy
+    rec = bench_xy(size=size, repeats=repeats, threads=threads)
+    _emit(as_json, rec, f"decode {size}x{size} ({rec['threads']} threads): image "
+                        f"{rec['image_s'] * 1e3:.1f} ms ({rec['image_ratio_to_fft2']:.1f} x FFT2), "
+                        f"field {rec['field_s'] * 1e3:.1f} ms ({rec['field_ratio_to_fft2']:.1f} x"
+                        f" FFT2); one complex FFT2 {rec['fft2_s'] * 1e3:.2f} ms (medians of "
+                        f"{repeats})")
 
 
 def main() -> None:

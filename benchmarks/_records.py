@@ -1,0 +1,37 @@
+"""Shared by the benchmark scripts: resumable CSV logs (one flushed row per record) and error
+summaries."""
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+from typing import IO
+
+import numpy as np
+
+
+def open_log(path: Path, fields: list[str], comment: str) -> tuple[IO[str], csv.DictWriter, int]:
+    """Open (or resume) a CSV log; returns (file, writer, rows already written)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    done = 0
+    if path.exists():
+        done = max(0, sum(1 for line in path.open() if not line.startswith("#")) - 1)
+    fh = path.open("a", newline="")
+    writer = csv.DictWriter(fh, fieldnames=fields)
+    if done == 0:
+        fh.write(f"# {comment}\n")
+        writer.writeheader()
+    return fh, writer, done
+
+
+def read_rows(path: Path) -> list[dict[str, str]]:
+    return list(csv.DictReader(line for line in path.open() if not line.startswith("#")))
+
+
+def error_summary(xy_nm: list[list[float]], alpha_urad: list[float]) -> dict[str, float | None]:
+    """RMS and max of X/Y errors (nm, both axes pooled) and of alpha errors (urad)."""
+    e = np.asarray(xy_nm, dtype=float).reshape(-1, 2)
+    a = np.asarray(alpha_urad, dtype=float)
+    return {"xy_rms_nm": float(np.sqrt((e ** 2).mean())) if e.size else None,
+            "xy_max_nm": float(np.abs(e).max()) if e.size else None,
+            "alpha_rms_urad": float(np.sqrt((a ** 2).mean())) if a.size else None,
+            "alpha_max_urad": float(np.abs(a).max()) if a.size else None}

@@ -1,0 +1,91 @@
+"""Accuracy of X, Y and alpha on reconstructed simulated holograms at known poses.
+
+    python benchmarks/xy_accuracy.py --n 200 --seed 7 --out runs/xy-accuracy.csv
+
+Each hologram: the default set-up (1024 x 1024, camera noise), X and Y uniform over the encoded
+area, alpha uniform over the full circle, Z uniform in +-70 um, tilts uniform in +-3 mrad. It is
+demodulated with the set-up's carrier, refocused at its true Z and decoded. A second column set
+decodes the noiseless in-focus intensity image of the same pose (shot noise at 400 photons per
+background pixel). Writes one CSV row per hologram (flushed; the run resumes) and prints RMS and
+max errors.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+from _records import error_summary, open_log, read_rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--n", type=int, default=200)
+    ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--out", type=Path, default=Path("runs/xy-accuracy.csv"))
+    ap.add_argument("--threads", type=int, default=1)
+    args = ap.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    from tqdm.auto import tqdm
+
+    from holopose.optics import reconstruct
+    from holopose.optics.setup import SetUp
+    from holopose.pattern import Pose, decode_pattern
+    from holopose.simulate.hologram import simulate_hologram
+    from holopose.simulate.views import render_view
+
+    setup = SetUp.default()
+    p, bits, length = setup.pattern.period_um, setup.pattern.code_bits, \
+        setup.pattern.sites_per_axis
+    rng = np.random.default_rng(args.seed)
+    fields = ["k", "x_um", "y_um", "z_um", "alpha_rad", "beta_rad", "gamma_rad",
+              "holo_decoded", "holo_err_x_nm", "holo_err_y_nm", "holo_err_alpha_urad",
+              "img_decoded", "img_err_x_nm", "img_err_y_nm", "img_err_alpha_urad"]
+    fh, w, done = open_log(args.out, fields, f"xy_accuracy seed={args.seed} units: um, rad, "
+                           "nm, urad")
+    for k in tqdm(range(args.n), unit="holo"):
+        u = rng.uniform(size=7)
+        pose = Pose(x_um=(100 + u[0] * (length - 200)) * p, y_um=(100 + u[1] * (length - 200)) * p,
+                    z_um=-70 + 140 * u[2], alpha_rad=math.pi * (2 * u[3] - 1),
+                    beta_rad=0.003 * (2 * u[4] - 1), gamma_rad=0.003 * (2 * u[5] - 1))
+        seed = int(u[6] * 2 ** 31)
+        if k < done:
+            continue
+        row = {"k": k, **{f: getattr(pose, f) for f in ("x_um", "y_um", "z_um", "alpha_rad",
+                                                          "beta_rad", "gamma_rad")}}
+        holo = simulate_hologram(setup, pose, seed=seed)
+        field = reconstruct(holo, setup, pose.z_um, carrier_cpp=setup.carrier_cpp)
+        view = render_view(setup, pose.replace(z_um=0.0), 1024, rng=np.random.default_rng(seed))
+        for tag, data in (("holo", field), ("img", view.data)):
+            r = decode_pattern(data, period_um=p, code_bits=bits)
+            row[f"{tag}_decoded"] = int(r.decoded)
+            ok = r.decoded
+            row[f"{tag}_err_x_nm"] = (r.x_um - pose.x_um) * 1e3 if ok else float("nan")
+            row[f"{tag}_err_y_nm"] = (r.y_um - pose.y_um) * 1e3 if ok else float("nan")
+            row[f"{tag}_err_alpha_urad"] = (math.remainder(r.alpha_rad - pose.alpha_rad,
+                                                           2 * math.pi) * 1e6 if ok
+                                            else float("nan"))
+        w.writerow(row)
+        fh.flush()
+    fh.close()
+    print(json.dumps(summarise(args.out), indent=1))
+    return 0
+
+
+def summarise(path: Path) -> dict:
+    rows = read_rows(path)
+    out: dict = {"n": len(rows)}
+    for tag in ("holo", "img"):
+        dec = [r for r in rows if r[f"{tag}_decoded"] == "1"]
+        out[tag] = {"decoded": len(dec), **error_summary(
+            [[float(r[f"{tag}_err_x_nm"]), float(r[f"{tag}_err_y_nm"])] for r in dec],
+            [float(r[f"{tag}_err_alpha_urad"]) for r in dec])}
+    return out
+
+
+if __name__ == "__main__":
+    sys.exit(main())

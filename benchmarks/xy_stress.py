@@ -1,0 +1,92 @@
+"""Stress test of the absolute XY decoder: random views over the whole 11 cm pattern, alpha over
+the full circle, clean and degraded on purpose (heavy noise, defocus, occlusion, small views,
+noisy complex fields, blank frames). Counts right decodes, refusals and -- the failure that must
+never happen -- wrong positions reported as decoded.
+
+    python benchmarks/xy_stress.py --views 2000 --seed 2 --out runs/xy-stress.csv
+
+``--calibrate`` decodes with every refusal threshold off (min_margin 0, min_bits 0) and writes
+each view's margins, so that thresholds can be chosen on a calibration seed and then checked on
+another seed.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import torch
+from _records import error_summary, open_log, read_rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--views", type=int, default=2000)
+    ap.add_argument("--seed", type=int, default=2)
+    ap.add_argument("--out", type=Path, default=Path("runs/xy-stress.csv"))
+    ap.add_argument("--calibrate", action="store_true")
+    ap.add_argument("--threads", type=int, default=1)
+    args = ap.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    from holopose.optics.setup import SetUp
+    from holopose.pattern.decode import decode_pattern
+    from holopose.simulate.views import random_views
+    from tqdm.auto import tqdm
+
+    setup = SetUp.default()
+    p, bits = setup.pattern.period_um, setup.pattern.code_bits
+    kw = {"min_margin": 0.0, "min_bits": 0, "max_mismatches": 10 ** 6,
+          "min_cell_margin": 0.0} if args.calibrate else {}
+    fields = ["view", "kind", "size", "decoded", "correct", "reason", "bits_read", "margin",
+              "cell_margin", "polarity_margin", "mismatches", "err_x_nm", "err_y_nm",
+              "err_alpha_urad", "seconds", "params"]
+    fh, writer, done = open_log(args.out, fields, f"xy_stress seed={args.seed} "
+                                f"calibrate={args.calibrate} units: nm, urad, s")
+    gen = random_views(setup, args.views, seed=args.seed)
+    for k, view in enumerate(tqdm(gen, total=args.views, unit="view")):
+        if k < done:
+            continue
+        r = decode_pattern(view.data, period_um=p, code_bits=bits, **kw)
+        t = view.truth
+        ex = (r.x_um - t.x_um) * 1e3 if r.decoded else float("nan")
+        ey = (r.y_um - t.y_um) * 1e3 if r.decoded else float("nan")
+        ea = math.remainder(r.alpha_rad - t.alpha_rad, 2 * math.pi) * 1e6 if r.decoded \
+            else float("nan")
+        # A decode is right when it lands within a quarter period of the truth.
+        correct = r.decoded and abs(ex) < 250 * p and abs(ey) < 250 * p
+        d = r.details
+        writer.writerow({"view": k, "kind": view.kind, "size": view.params.get("size"),
+                         "decoded": int(r.decoded), "correct": int(correct),
+                         "reason": r.reason[:80], "bits_read": r.bits_read,
+                         "margin": f"{r.margin:.3f}",
+                         "cell_margin": f"{d.get('cell_margin', float('nan')):.4f}",
+                         "polarity_margin": f"{d.get('polarity_margin', float('nan')):.4f}",
+                         "mismatches": max((a["mismatches"] for a in d.get("axes", [])),
+                                           default=-1),
+                         "err_x_nm": f"{ex:.3f}", "err_y_nm": f"{ey:.3f}",
+                         "err_alpha_urad": f"{ea:.3f}", "seconds": f"{d.get('seconds', 0):.4f}",
+                         "params": json.dumps(view.params)})
+        fh.flush()
+    fh.close()
+    print(json.dumps(summarise(args.out), indent=1))
+    return 0
+
+
+def summarise(path: Path) -> dict:
+    rows = read_rows(path)
+    out: dict = {"views": len(rows)}
+    for kind in sorted({r["kind"] for r in rows}) + ["all"]:
+        sel = [r for r in rows if kind == "all" or r["kind"] == kind]
+        dec = [r for r in sel if r["decoded"] == "1"]
+        right = [r for r in dec if r["correct"] == "1"]
+        out[kind] = {"views": len(sel), "decoded": len(dec), "wrong": len(dec) - len(right),
+                     **error_summary([[float(r["err_x_nm"]), float(r["err_y_nm"])]
+                                      for r in right],
+                                     [float(r["err_alpha_urad"]) for r in right])}
+    return out
+
+
+if __name__ == "__main__":
+    sys.exit(main())

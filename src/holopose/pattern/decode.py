@@ -1,0 +1,688 @@
+"""XY/alpha decoding of the megarena pattern: a fine spectral-phase part and an absolute part.
+
+Implemented from the description in reference/FACTS-megarena.md (section 3), with these
+departures, each measured in the README (``benchmarks/xy_accuracy.py``):
+
+- **Contrast image.** A complex field is divided by its local mean (which removes the
+  illumination envelope and the tilt/piston phase), and projected on the principal direction of
+  its complex deviation: the linear combination of amplitude and phase in which the dots have the
+  most contrast. A real image is divided by its local mean. The dot polarity (bright or dark
+  dots) is not assumed: both are tried and the one whose 3 x 3 residue cell fits is kept.
+- **Fine part.** The two fundamental lobes are demodulated by cropping a small block of the
+  spectrum (a Gaussian pass band centred on the refined lobe frequency, narrower than the 1/3P
+  spacing of the code's side lobes) and transforming it back: a decimated complex baseband whose
+  phase is smooth. A plane fitted to it by least squares weighted by the squared baseband
+  amplitude -- over the whole Hann-windowed view rather than its central half -- gives the lobe's
+  frequency and its phase at the centre pixel. The angle averages both lobes.
+- **Thumbnail.** Per-site contrast sampled at the lattice positions given by the fitted planes
+  (dot centre minus the mean of the eight half-period neighbours), not by pixel binning.
+- **Knowing when it does not know.** Soft bits (-1..1, by a local adaptive threshold between the
+  site's neighbouring present dots and reference holes), a correlation margin between the best and
+  the second-best code position in units of confidently read bits, a margin on the residue-cell
+  fit, and refusals (``decoded=False`` with a reason) when any of them is too thin.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+from skimage.restoration import unwrap_phase as _skimage_unwrap
+
+from holopose.pattern.code import code_stream, sites_per_axis, LFSR_TAPS
+
+__all__ = ["Lattice", "PatternPose", "measure_lattice", "decode_pattern", "contrast_image"]
+
+#: Expected dot presence by (row residue, column residue) mod 3, with 1/2 for a coding residue
+#: (a code bit of unknown value).
+_CELL_TEMPLATE = np.array([[0.0, 0.5, 1.0],
+                           [0.5, 0.25, 0.5],
+                           [1.0, 0.5, 1.0]])
+
+
+@dataclass(frozen=True)
+class Lattice:
+    """The pattern's periodic frame in an image: two fundamental lobes.
+
+    ``g`` are the lobes' frequency vectors (cycles/px, (along columns, along rows)), ``phase``
+    their phases at the centre pixel (W/2, H/2) (rad, in (-pi, pi]); the pair is right-handed
+    (g1 x g2 > 0 with rows downwards), as pattern x and y are. Which lobe is pattern x, and its
+    sign, is what the code reading tells (4 rotations).
+    """
+
+    found: bool
+    g: tuple[tuple[float, float], tuple[float, float]] = ((0.0, 0.0), (0.0, 0.0))
+    phase: tuple[float, float] = (0.0, 0.0)
+    strength: tuple[float, float] = (0.0, 0.0)
+    fit_rms_rad: tuple[float, float] = (0.0, 0.0)
+    reason: str = ""
+
+    @property
+    def period_px(self) -> float:
+        """Mean apparent period of the two lobes, px."""
+        return 0.5 * sum(1.0 / math.hypot(*g) for g in self.g) if self.found else float("nan")
+
+
+@dataclass(frozen=True)
+class PatternPose:
+    """The decoded in-plane pose (DESIGN.md section 2) and how much to trust it.
+
+    Attributes:
+        x_um, y_um: pattern-frame coordinates of the image centre pixel (W/2, H/2), um (NaN
+            unless decoded).
+        alpha_rad: angle from the image +x (column) axis to the pattern +x axis, positive towards
+            image +y, in (-pi, pi] (NaN unless decoded).
+        pixel_um: object-space pixel size measured from the apparent period, um (NaN if no
+            lattice was found).
+        decoded: True only when the absolute position was read with enough bits and margins.
+        bits_read: code bits read with confidence, the smaller of the two axes.
+        margin: correlation margin between the best and second-best code positions, in
+            confidently read bits, the smaller of the two axes (0 when not reached).
+        reason: why ``decoded`` is False ("" when decoded).
+        period_px: apparent period, px.
+        fine_um: the sub-period position (x, y) within a period, um, in [-P/2, P/2) -- known
+            whenever the lattice is (and the orientation), useful for tracking.
+        index: absolute site indices (i, j) of the site nearest the centre (None unless decoded).
+        details: per-axis bits, margins, polarity, lattice and timings.
+    """
+
+    x_um: float
+    y_um: float
+    alpha_rad: float
+    pixel_um: float
+    decoded: bool
+    bits_read: int
+    margin: float
+    reason: str
+    period_px: float = float("nan")
+    fine_um: tuple[float, float] = (float("nan"), float("nan"))
+    index: tuple[int, int] | None = None
+    details: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["fine_um"] = list(self.fine_um)
+        d["index"] = list(self.index) if self.index is not None else None
+        return d
+
+    def to_vernier(self) -> tuple[float, float, float]:
+        """(x, y, alpha) in the Vernier library's convention: its x and y are minus ours (it
+        reports the pattern origin in the camera frame's rotated axes, Rot(alpha)(x, y), and
+        the image centre sits at pattern point (-x, -y)); alpha is the same."""
+        return (-self.x_um, -self.y_um, self.alpha_rad)
+
+    @staticmethod
+    def from_vernier(x: float, y: float, alpha: float) -> tuple[float, float, float]:
+        """Vernier (x, y, alpha) -> our (x_um, y_um, alpha_rad)."""
+        return (-x, -y, alpha)
+
+
+# --------------------------------------------------------------------------- contrast image
+def _block_mean(x: torch.Tensor, block: int) -> torch.Tensor:
+    """Local mean by block averaging and bilinear upsampling (cheap low-pass)."""
+    h, w = x.shape
+    bh, bw = max(1, h // block), max(1, w // block)
+    trimmed = x[: bh * block, : bw * block] if h >= block and w >= block else x
+    if h >= block and w >= block:
+        small = trimmed.reshape(bh, block, bw, block).mean(dim=(1, 3))
+    else:
+        small = x.mean().reshape(1, 1)
+    if small.is_complex():
+        parts = torch.stack([small.real, small.imag])[None]
+        up = torch.nn.functional.interpolate(parts, size=(h, w), mode="bilinear",
+                                             align_corners=False)[0]
+        return torch.complex(up[0], up[1])
+    return torch.nn.functional.interpolate(small[None, None], size=(h, w), mode="bilinear",
+                                           align_corners=False)[0, 0]
+
+
+def contrast_image(image_or_field: Any) -> tuple[torch.Tensor, dict[str, Any]]:
+    """The real image in which the dots have contrast, zero-mean, float32 (H, W).
+
+    A real image is divided by its local mean. A complex field is divided by its local mean
+    (removing the envelope and the background phase), then projected on the principal direction
+    of its complex deviation. Polarity is arbitrary (resolved by the decoder).
+
+    Returns:
+        (image, info) where info holds "kind" ("real"/"complex"), "saturated" (fraction of pixels
+        at the maximum, real integer input only) and, for fields, "direction_rad".
+    """
+    info: dict[str, Any] = {}
+    x = image_or_field
+    if isinstance(x, np.ndarray):
+        if x.dtype.kind in "ui":
+            info["saturated"] = float(np.mean(x == np.iinfo(x.dtype).max)) if x.size else 0.0
+        if x.dtype.kind not in "uifc":
+            raise TypeError(f"image_or_field must hold real or complex numbers, got dtype "
+                            f"{x.dtype}")
+        x = np.ascontiguousarray(x)
+        x = torch.from_numpy(x if x.flags.writeable else x.copy())
+    elif hasattr(x, "values") and hasattr(x, "pixel_um"):  # an optics.Field
+        x = x.values
+    if not isinstance(x, torch.Tensor):
+        raise TypeError(f"image_or_field must be a numpy array, a torch tensor or a Field, got "
+                        f"{type(image_or_field).__name__}")
+    x = x.detach().cpu()
+    if x.ndim != 2:
+        raise ValueError(f"image_or_field must be 2-D (H, W), got shape {tuple(x.shape)}")
+    if x.dtype == torch.bool:
+        raise TypeError("image_or_field must be real or complex numbers, got bool")
+    if x.is_complex():
+        finite = torch.isfinite(x.real) & torch.isfinite(x.imag)
+    elif x.is_floating_point():
+        finite = torch.isfinite(x)
+    else:
+        finite = torch.ones((), dtype=torch.bool)
+    if not bool(finite.all()):
+        raise ValueError(f"image_or_field contains {int((~finite).sum())} NaN or infinite "
+                         "value(s)")
+    block = 32 if min(x.shape) >= 256 else 16
+    if x.is_complex():
+        info["kind"] = "complex"
+        u = x.to(torch.complex64)
+        mean = _block_mean(u, block)
+        scale = mean.abs()
+        if float(scale.max()) == 0.0:
+            raise ValueError("image_or_field is zero everywhere: nothing to decode")
+        n = u / torch.where(scale > 1e-12 * float(scale.max()), mean,
+                            torch.full_like(mean, float(scale.max())))
+        dev = n - n.mean()
+        sub = dev.flatten()[:: max(1, dev.numel() // 65536)]
+        cov = torch.tensor([[float((sub.real ** 2).mean()), float((sub.real * sub.imag).mean())],
+                            [float((sub.real * sub.imag).mean()), float((sub.imag ** 2).mean())]])
+        evals, evecs = torch.linalg.eigh(cov)
+        cr, ci = float(evecs[0, 1]), float(evecs[1, 1])
+        info["direction_rad"] = math.atan2(ci, cr)
+        out = cr * dev.real + ci * dev.imag
+    else:
+        info["kind"] = "real"
+        # No envelope normalisation is needed: a slowly varying gain multiplies the lobes'
+        # basebands by a real factor (phases unchanged) and the bit thresholds are local.
+        r = x.to(torch.float32)
+        lo, hi = float(r.min()), float(r.max())
+        if hi == lo:
+            raise ValueError("image_or_field is constant: nothing to decode")
+        info.setdefault("saturated", float((r == hi).float().mean()))
+        out = r - r.mean()
+    return out.float().contiguous(), info
+
+
+# --------------------------------------------------------------------------- fine part
+def _hann(n: int) -> torch.Tensor:
+    return torch.hann_window(n, periodic=True, dtype=torch.float32)
+
+
+def _parabolic(m: torch.Tensor, r: int, c: int) -> tuple[float, float]:
+    """Sub-bin offset of a peak of |m| by parabolas through log magnitudes (rows wrap)."""
+    h, w = m.shape
+
+    def off(a: float, b: float, cc: float) -> float:
+        den = a - 2 * b + cc
+        return 0.0 if den >= 0 else float(np.clip(0.5 * (a - cc) / den, -0.5, 0.5))
+
+    def lm(rr: int, cc: int) -> float:
+        return math.log(max(float(m[rr % h, cc].abs()), 1e-30))
+
+    dr = off(lm(r - 1, c), lm(r, c), lm(r + 1, c))
+    dc = 0.0
+    if 0 < c < w - 1:
+        dc = off(lm(r, c - 1), lm(r, c), lm(r, c + 1))
+    return dr, dc
+
+
+def measure_lattice(image: torch.Tensor, *, min_period_px: float = 4.0,
+                    max_period_px: float = 40.0, min_strength: float = 12.0,
+                    refinements: int = 2) -> Lattice:
+    """The two fundamental lobes of a contrast image (see :func:`contrast_image`).
+
+    Args:
+        image: real zero-mean image (H, W).
+        min_period_px, max_period_px: search band of the apparent period.
+        min_strength: a lobe's peak must exceed this many times the median spectral magnitude of
+            the band.
+        refinements: refits of each lobe with the pass band re-centred on the last estimate.
+    """
+    h, w = image.shape
+    win = _hann(h)[:, None] * _hann(w)[None, :]
+    spec = torch.fft.rfft2(image * win)
+    # Search only the low-frequency block that holds the band (rows wrap around).
+    rmax = min(h // 2, int(math.ceil(h / min_period_px)) + 2)
+    cmax = min(spec.shape[1], int(math.ceil(w / min_period_px)) + 3)
+    row_idx = torch.cat([torch.arange(0, rmax), torch.arange(h - rmax, h)]) if 2 * rmax < h \
+        else torch.arange(h)
+    mag = spec[row_idx, :cmax].abs()
+    fy = torch.fft.fftfreq(h)[row_idx].reshape(-1, 1)
+    fx = torch.fft.rfftfreq(w)[:cmax].reshape(1, -1)
+    rad = torch.sqrt(fx ** 2 + fy ** 2)
+    band = (rad >= 1.0 / max_period_px) & (rad <= 1.0 / min_period_px)
+    if not bool(band.any()):
+        return Lattice(False, reason=f"the image ({h} x {w}) is too small for periods up to "
+                                     f"{max_period_px:g} px")
+    masked = torch.where(band, mag, torch.zeros_like(mag))
+    noise = float(mag[band].median()) + 1e-30
+    # The rfft2 half plane holds each lobe once, except on the fx = 0 column (+-fy twins).
+    ang = torch.atan2(fy.expand_as(rad), fx.expand_as(rad))
+    r1, c1 = divmod(int(torch.argmax(masked)), mag.shape[1])
+    a1 = float(ang[r1, c1])
+    # Lobe 2: the strongest peak away (> 30 deg, modulo 180 deg) from lobe 1's direction.
+    d = torch.remainder(ang - a1 + math.pi / 2, math.pi) - math.pi / 2
+    masked2 = torch.where(d.abs() > math.radians(30), masked, torch.zeros_like(masked))
+    r2, c2 = divmod(int(torch.argmax(masked2)), mag.shape[1])
+    r1, r2 = int(row_idx[r1]), int(row_idx[r2])
+    peaks = []
+    for r, c in ((r1, c1), (r2, c2)):
+        strength = float(spec[r, c].abs()) / noise
+        dr, dc = _parabolic(spec, r, c)
+        kr = (r if r <= h // 2 else r - h) + dr
+        peaks.append((kr, c + dc, strength))
+    strengths = (peaks[0][2], peaks[1][2])
+    if min(strengths) < min_strength:
+        return Lattice(False, strength=strengths,
+                       reason=f"no periodic pattern: spectral lobes {strengths[0]:.1f}x and "
+                              f"{strengths[1]:.1f}x the median (need {min_strength:g}x)")
+    lobes = []
+    for kr, kc, _ in peaks:
+        # The pass band must be centred on the true lobe frequency for the code's gaps (real
+        # dips of the baseband amplitude) to leave its phase alone: refine, then refit there.
+        for _ in range(refinements):
+            (g_col, g_row), _, _ = _fit_lobe(spec, h, w, kr, kc)
+            kr, kc = g_row * h, g_col * w
+        lobes.append(_fit_lobe(spec, h, w, kr, kc))
+    (g1, c1_, rms1), (g2, c2_, rms2) = lobes
+    n1, n2 = math.hypot(*g1), math.hypot(*g2)
+    cos12 = (g1[0] * g2[0] + g1[1] * g2[1]) / (n1 * n2)
+    if abs(n1 / n2 - 1) > 0.01 or abs(cos12) > math.sin(math.radians(0.5)):
+        return Lattice(False, strength=strengths,
+                       reason=f"the two spectral lobes do not form a square lattice (periods "
+                              f"{1 / n1:.2f} and {1 / n2:.2f} px, "
+                              f"{math.degrees(math.acos(max(-1, min(1, cos12)))):.1f} deg apart)")
+    if g1[0] * g2[1] - g1[1] * g2[0] < 0:
+        g2, c2_ = (-g2[0], -g2[1]), -c2_
+    wrap = lambda p: math.remainder(p, 2 * math.pi)  # noqa: E731
+    return Lattice(True, (g1, g2), (wrap(c1_), wrap(c2_)), strengths, (rms1, rms2))
+
+
+def _fit_lobe(spec: torch.Tensor, h: int, w: int, kr: float, kc: float
+              ) -> tuple[tuple[float, float], float, float]:
+    """Demodulate one lobe (spectrum crop -> decimated baseband) and fit its phase plane.
+
+    Returns ((g_col, g_row) cycles/px, phase at the centre pixel (rad), weighted fit rms).
+    """
+    f = math.hypot(kr / h, kc / w)
+    # Pass band: Gaussian of sigma f/12 (the code's side lobes sit f/3 away), crop of +-f/3.
+    half_r = max(2, int(math.ceil(h * f / 3)))
+    half_c = max(2, int(math.ceil(w * f / 3)))
+    r0, c0 = int(round(kr)), int(round(kc))
+    rows = torch.arange(r0 - half_r, r0 + half_r) % h
+    cols_signed = torch.arange(c0 - half_c, c0 + half_c)
+    # Negative rfft columns are the conjugates of mirrored bins.
+    sub = torch.zeros(2 * half_r, 2 * half_c, dtype=spec.dtype)
+    pos = (cols_signed >= 0) & (cols_signed < spec.shape[1])
+    sub[:, pos] = spec[rows][:, cols_signed[pos]]
+    neg = cols_signed < 0
+    if bool(neg.any()):
+        mrows = (-torch.arange(r0 - half_r, r0 + half_r)) % h
+        sub[:, neg] = spec[mrows][:, (-cols_signed[neg])].conj()
+    dr = (torch.arange(-half_r, half_r, dtype=torch.float64) + r0 - kr) / h
+    dc = (torch.arange(-half_c, half_c, dtype=torch.float64) + c0 - kc) / w
+    sigma = f / 12
+    gauss = torch.exp(-(dr[:, None] ** 2 + dc[None, :] ** 2) / (2 * sigma ** 2))
+    sub = sub * gauss.to(sub.dtype)
+    # Baseband at the integer bin (r0, c0): ifft of the crop, rolled so that the crop centre is
+    # frequency 0; sample (a, b) of it sits at full-frame pixel (a h / M, b w / N).
+    base = torch.fft.ifft2(torch.fft.ifftshift(sub))
+    mr, mc = base.shape
+    yy = (torch.arange(mr, dtype=torch.float64) * h / mr)[:, None]
+    xx = (torch.arange(mc, dtype=torch.float64) * w / mc)[None, :]
+    # Remove the refined residual frequency, then the phase left is nearly flat.
+    resid = torch.polar(torch.ones(1, dtype=torch.float64),
+                        -2 * math.pi * ((kr - r0) / h * yy + (kc - c0) / w * xx))
+    z = base.to(torch.complex128) * resid
+    wgt = z.abs() ** 2
+    wgt = wgt / wgt.max()
+    # Reference the phase to the strongest sample; unwrap what is left (a small ramp when the
+    # starting frequency was good, several turns when a partly hidden lobe misled it).
+    ref = z.flatten()[int(torch.argmax(wgt))]
+    phi = torch.angle(z * ref.conj() / ref.abs())
+    if float(phi.abs().max()) > 2.5:
+        weak = (wgt < 1e-3).numpy()
+        unwrapped = _skimage_unwrap(np.ma.masked_array(phi.numpy(), mask=weak))
+        phi = torch.from_numpy(np.ma.filled(unwrapped, 0.0))
+    du = (xx - w // 2).expand(mr, mc)
+    dv = (yy - h // 2).expand(mr, mc)
+    sel = wgt > 1e-3
+    a_mat = torch.stack([du[sel], dv[sel], torch.ones_like(du[sel])], 1)
+    sw = wgt[sel].sqrt()[:, None]
+    sol = torch.linalg.lstsq(a_mat * sw, (phi[sel] * sw.flatten())[:, None]).solution.flatten()
+    res = (phi[sel] - a_mat @ sol) * sw.flatten()
+    rms = float(torch.sqrt((res ** 2).sum() / (wgt[sel].sum())))
+    a, b, c = (float(v) for v in sol)
+    g_col = kc / w + a / (2 * math.pi)
+    g_row = kr / h + b / (2 * math.pi)
+    # Phase at the centre pixel: the carrier's (kr, kc) part plus the fitted offset.
+    phase = c + float(torch.angle(ref)) + 2 * math.pi * (kc / w * (w // 2) + kr / h * (h // 2))
+    return (g_col, g_row), phase, rms
+
+
+# --------------------------------------------------------------------------- thumbnail
+_DOT_OFFSETS = [(0.0, 0.0), (-0.125, 0.0), (0.125, 0.0), (0.0, -0.125), (0.0, 0.125)]
+_RING_OFFSETS = [(a, b) for a in (-0.5, 0.0, 0.5) for b in (-0.5, 0.0, 0.5) if (a, b) != (0, 0)]
+
+
+def _thumbnails(image: torch.Tensor, lat: Lattice, phase_sets: list[tuple[float, float]],
+                signs: list[int]) -> list[tuple[np.ndarray, int, int]]:
+    """Per-site contrast thumbnails, one per (phases, sign) hypothesis, sampled in one pass.
+
+    T[n, m] = sign * (mean of the dot-centre samples - mean of the eight half-period
+    neighbours) for the site (m, n) relative to the centre site (lattice coordinates from the
+    fitted phase planes); NaN where a site's samples leave the image. Returns, per hypothesis,
+    (T, m_min, n_min) with site (m, n) at T[n - n_min, m - m_min].
+    """
+    h, w = image.shape
+    mat = np.array(lat.g, dtype=np.float64)          # rows: g1, g2 (cycles per px)
+    inv = np.linalg.inv(mat)                           # lattice cycles -> (du, dv) px
+    corners = np.array([[-w / 2, -h / 2], [w / 2, -h / 2], [-w / 2, h / 2], [w / 2, h / 2]])
+    offsets = np.array(_DOT_OFFSETS + _RING_OFFSETS)   # (13, 2) in lattice cycles
+    n_dot = len(_DOT_OFFSETS)
+    grids, pts_all = [], []
+    for phases in phase_sets:
+        p = corners @ mat.T + np.array(phases) / (2 * math.pi)
+        m_min, m_max = int(math.floor(p[:, 0].min())), int(math.ceil(p[:, 0].max()))
+        n_min, n_max = int(math.floor(p[:, 1].min())), int(math.ceil(p[:, 1].max()))
+        mm, nn = np.meshgrid(np.arange(m_min, m_max + 1), np.arange(n_min, n_max + 1))
+        base = np.stack([mm - phases[0] / (2 * math.pi), nn - phases[1] / (2 * math.pi)], -1)
+        pts = (base[None] + offsets[:, None, None, :]) @ inv.T + np.array([w // 2, h // 2])
+        grids.append((pts.shape, m_min, n_min))
+        pts_all.append(pts.reshape(-1, 2))
+    flat = np.concatenate(pts_all)
+    inside = ((flat[:, 0] >= 0) & (flat[:, 0] <= w - 1) & (flat[:, 1] >= 0)
+              & (flat[:, 1] <= h - 1))
+    norm = torch.from_numpy(np.stack([2 * flat[:, 0] / (w - 1) - 1,
+                                      2 * flat[:, 1] / (h - 1) - 1], -1)).float()
+    vals = torch.nn.functional.grid_sample(image[None, None], norm[None, None], mode="bilinear",
+                                           align_corners=True)[0, 0, 0].double().numpy()
+    out, start = [], 0
+    for (shape, m_min, n_min), sign in zip(grids, signs):
+        count = int(np.prod(shape[:-1]))
+        v = vals[start:start + count].reshape(shape[:-1])
+        ok = inside[start:start + count].reshape(shape[:-1]).all(0)
+        start += count
+        t = sign * (v[:n_dot].mean(0) - v[n_dot:].mean(0))
+        t[~ok] = np.nan
+        out.append((t, m_min, n_min))
+    return out
+
+
+def _orient(t: np.ndarray, m_min: int, n_min: int) -> dict[str, Any]:
+    """Fit the 3 x 3 residue cell: which residue of each thumbnail axis is which pattern
+    residue, and the reading direction (the 36 (shift, direction)^2 hypotheses)."""
+    cell = np.full((3, 3), np.nan)
+    rows = (np.arange(t.shape[0]) + n_min) % 3
+    cols = (np.arange(t.shape[1]) + m_min) % 3
+    for a in range(3):
+        for b in range(3):
+            block = t[np.ix_(rows == a, cols == b)]
+            vals = block[np.isfinite(block)]
+            if vals.size:
+                cell[a, b] = vals.mean()
+    if not np.isfinite(cell).all():
+        return {"ok": False, "score": 0.0, "margin": 0.0, "cell": cell}
+    scores = []
+    c0 = cell - cell.mean()
+    for sm in range(3):
+        for dm in (1, -1):
+            for sn in range(3):
+                for dn in (1, -1):
+                    res_m = (sm + dm * np.arange(3)) % 3  # thumbnail residue -> pattern residue
+                    res_n = (sn + dn * np.arange(3)) % 3
+                    pred = _CELL_TEMPLATE[np.ix_(res_n, res_m)]
+                    p0 = pred - pred.mean()
+                    denom = math.sqrt(float((c0 ** 2).sum() * (p0 ** 2).sum())) or 1.0
+                    scores.append((float((c0 * p0).sum()) / denom, sm, dm, sn, dn))
+    scores.sort(reverse=True)
+    best, second = scores[0], scores[1]
+    return {"ok": True, "score": best[0], "margin": best[0] - second[0], "cell": cell,
+            "sm": best[1], "dm": best[2], "sn": best[3], "dn": best[4]}
+
+
+def _axis_bits(t: np.ndarray, offset_line: int, offset_cross: int, shift: int, direction: int,
+               shift_cross: int, direction_cross: int) -> tuple[np.ndarray, np.ndarray, int]:
+    """Soft bits of the coding lines along one thumbnail axis (axis 1 of ``t``).
+
+    Pattern residue of thumbnail line m: (shift + direction * m) mod 3 (1 = coding, 2 = full,
+    0 = reference). A coding line is read only on the rows where its neighbouring full line
+    visibly carries its dots (so occluded, blank or out-of-view parts say nothing), against a
+    local threshold halfway between those neighbouring dots and the nearby reference holes.
+    Returns (first coding line's thumbnail index m0, soft bits b[t] in [-1, 1] for lines
+    m0 + 3t (0 = unknown), number of confidently read bits (|b| >= 0.5)).
+    """
+    n_lines = t.shape[1]
+    res = (shift + direction * (np.arange(n_lines) + offset_line)) % 3
+    cross = (shift_cross + direction_cross * (np.arange(t.shape[0]) + offset_cross)) % 3
+    coding = np.flatnonzero(res == 1)
+    bits = np.zeros(len(coding))
+    m0 = int(coding[0]) + offset_line if len(coding) else offset_line
+    always = t[np.ix_(cross == 2, res == 2)]
+    always = always[np.isfinite(always)]
+    holes_all = t[np.ix_(cross == 0, res == 0)]
+    holes_all = holes_all[np.isfinite(holes_all)]
+    if always.size < 4 or holes_all.size < 1:
+        return np.array([m0]), bits, 0
+    level, hole_level = float(np.median(always)), float(np.median(holes_all))
+    if level - hole_level <= 0:
+        return np.array([m0]), bits, 0
+    visible_cut = hole_level + 0.5 * (level - hole_level)
+    confident = 0
+    with np.errstate(invalid="ignore"):
+        for k, col in enumerate(coding):
+            full = [c for c in (col - 1, col + 1) if 0 <= c < n_lines and res[c] == 2]
+            ref = [c for c in (col - 1, col + 1) if 0 <= c < n_lines and res[c] == 0]
+            if not full or not ref:
+                continue
+            fc, rc = full[0], ref[0]
+            # A row counts only where the dots on *both* sides of the line are seen: the full
+            # line's at that row and the reference line's at the adjacent always-present row,
+            # so that an occlusion edge running along the line cannot read as a 0 bit.
+            ref_vis = np.zeros(t.shape[0], dtype=bool)
+            rows2 = np.flatnonzero(cross == 2)
+            seen2 = t[rows2, rc] > visible_cut
+            for shift_r in (-1, 0, 1):
+                idx = rows2 + shift_r
+                ok = (idx >= 0) & (idx < t.shape[0])
+                ref_vis[idx[ok]] |= seen2[ok]
+            vis = ((cross != 1) & np.isfinite(t[:, col]) & (t[:, fc] > visible_cut)
+                   & ref_vis)
+            if int(vis.sum()) < 3:
+                continue
+            hi = float(np.median(t[vis, fc]))
+            lo = hole_level
+            h = t[vis & (cross == 0), rc]
+            h = h[np.isfinite(h)]
+            if h.size:
+                lo = float(np.median(h))
+            scale = 0.5 * (hi - lo)
+            if scale <= 0.25 * (level - hole_level):
+                continue
+            b = float(np.clip((float(np.median(t[vis, col])) - 0.5 * (hi + lo)) / scale, -1, 1))
+            bits[k] = b
+            confident += abs(b) >= 0.5
+    return np.array([m0]), bits, confident
+
+
+def _search(bits: np.ndarray, direction: int, code_bits: int) -> tuple[int, float, float]:
+    """Best code index q0 of the first coding line (line t reads code bit q0 + direction t),
+    its score and the margin (best - second best) / 2, in confident-bit units."""
+    code = code_stream(code_bits).astype(np.float64) * 2 - 1
+    n = len(bits)
+    if n == 0 or n > len(code):
+        return -1, 0.0, 0.0
+    b = bits if direction == 1 else bits[::-1]
+    scores = np.correlate(code, b, mode="valid")  # scores[s] = sum_t code[s + t] b[t]
+    order = np.argsort(scores)[::-1]
+    best = int(order[0])
+    second = float(scores[order[1]]) if len(scores) > 1 else -float(np.abs(b).sum())
+    q0 = best if direction == 1 else best + n - 1
+    return q0, float(scores[best]), 0.5 * (float(scores[best]) - second)
+
+
+def decode_pattern(image_or_field: Any, *, period_um: float, code_bits: int,
+                   pixel_um: float | None = None, min_bits: int | None = None,
+                   min_margin: float = 0.75, max_mismatches: int = 1,
+                   min_cell_margin: float = 0.15, pixel_tolerance: float = 0.03
+                   ) -> PatternPose:
+    """Absolute in-plane pose of the megarena pattern in an in-focus image or complex field.
+
+    Args:
+        image_or_field: a real image (H, W) (intensity or amplitude; bright or dark dots) or a
+            complex field (H, W) (numpy, torch, or an ``optics.Field``) in focus.
+        period_um: the pattern period P, um.
+        code_bits: the code depth N (4..12).
+        pixel_um: the expected object-space pixel size, um; when given, a measured pixel size
+            off by more than ``pixel_tolerance`` (relative) refuses the decode (a wrong period,
+            pixel size or pattern).
+        min_bits: confident code bits needed on each axis (default N + 1: one more than the
+            shortest unique word, so that a single misread bit shows as a mismatch).
+        min_margin: correlation margin needed on each axis, in confidently read bits.
+        max_mismatches: confident bits allowed to disagree with the code at the chosen
+            position, per axis.
+        min_cell_margin: margin needed between the best and second-best residue-cell fits.
+
+    The default thresholds were chosen on a calibration run of ``benchmarks/xy_stress.py``
+    (seed 1, 700 views) and checked on a different seed; see the README.
+
+    Returns:
+        A :class:`PatternPose`; ``decoded`` is False, with a reason, whenever the absolute
+        position is not known for sure (x_um, y_um, alpha_rad are then NaN).
+    """
+    t0 = time.perf_counter()
+    if not isinstance(period_um, (int, float)) or isinstance(period_um, bool) \
+            or not math.isfinite(period_um) or period_um <= 0:
+        raise ValueError(f"period_um must be a finite number > 0, got {period_um!r}")
+    if code_bits not in LFSR_TAPS:
+        raise ValueError(f"code_bits must be an integer in 4..12, got {code_bits!r}")
+    if pixel_um is not None and (not isinstance(pixel_um, (int, float)) or pixel_um <= 0
+                                 or not math.isfinite(pixel_um)):
+        raise ValueError(f"pixel_um must be a finite number > 0 or None, got {pixel_um!r}")
+    min_bits = code_bits + 1 if min_bits is None else int(min_bits)
+    nan = float("nan")
+    img, info = contrast_image(image_or_field)
+    h, w = img.shape
+    details: dict[str, Any] = {"input": info}
+
+    def refuse(reason: str, **extra: Any) -> PatternPose:
+        details["seconds"] = time.perf_counter() - t0
+        return PatternPose(nan, nan, nan, extra.pop("pixel", nan), False,
+                           extra.pop("bits", 0), extra.pop("margin", 0.0), reason,
+                           period_px=extra.pop("period", nan),
+                           fine_um=extra.pop("fine", (nan, nan)), details=details)
+
+    if info.get("saturated", 0.0) > 0.05:
+        return refuse(f"saturated: {100 * info['saturated']:.1f} % of the pixels are at the "
+                      "maximum value")
+    min_view = 3 * (code_bits + 1)
+    if min(h, w) < min_view * 4:
+        return refuse(f"the image ({h} x {w} px) is smaller than the minimum view of "
+                      f"3(N+1) = {min_view} periods at the smallest period of 4 px")
+    lat = measure_lattice(img, max_period_px=min(40.0, min(h, w) / 4))
+    details["lattice"] = lat
+    if not lat.found:
+        return refuse(lat.reason)
+    period_px = lat.period_px
+    measured_pixel = period_um / period_px
+    details["t_fine_s"] = time.perf_counter() - t0
+    if pixel_um is not None and abs(measured_pixel / pixel_um - 1) > pixel_tolerance:
+        return refuse(f"the apparent period ({period_px:.3f} px) gives {measured_pixel:.4f} "
+                      f"um/px, not the expected {pixel_um:.4f} um/px: wrong period_um or "
+                      "pixel_um, or another target", pixel=measured_pixel, period=period_px)
+    views = min(h, w) / period_px
+    if views < min_view:
+        return refuse(f"only {views:.1f} periods across the view; decoding needs at least "
+                      f"3(N+1) = {min_view}", pixel=measured_pixel, period=period_px)
+
+    # Both polarities: dots brighter or darker than the background. A dark-dot image puts the
+    # lobes' phase 0 between the dots; the other hypothesis shifts it by half a period.
+    phase_sets = [lat.phase, tuple(math.remainder(p + math.pi, 2 * math.pi) for p in lat.phase)]
+    candidates = []
+    for polarity, ph, (t, m_min, n_min) in zip((1, -1), phase_sets,
+                                                _thumbnails(img, lat, phase_sets, [1, -1])):
+        orient = _orient(t, m_min, n_min)
+        candidates.append((orient["score"] if orient["ok"] else -1.0, polarity, ph, t, m_min,
+                           n_min, orient))
+    candidates.sort(key=lambda c: c[0], reverse=True)
+    _, polarity, phases, t, m_min, n_min, orient = candidates[0]
+    details.update(polarity=polarity, thumbnail=t, thumbnail_origin=(m_min, n_min),
+                   cell=orient.get("cell"), cell_score=orient["score"],
+                   cell_margin=orient["margin"],
+                   polarity_margin=candidates[0][0] - candidates[1][0])
+    if not orient["ok"] or orient["score"] < 0.5 or orient["margin"] < min_cell_margin:
+        return refuse(f"the 3 x 3 residue cell does not fit the megarena layout (score "
+                      f"{orient['score']:.2f}, margin {orient['margin']:.3f})",
+                      pixel=measured_pixel, period=period_px)
+
+    # Axis 1 (thumbnail columns, lobe g1) and axis 2 (rows, lobe g2).
+    axes = []
+    for axis in (0, 1):
+        tt = t if axis == 0 else t.T
+        off_line, off_cross = (m_min, n_min) if axis == 0 else (n_min, m_min)
+        sh, dr = (orient["sm"], orient["dm"]) if axis == 0 else (orient["sn"], orient["dn"])
+        shc, drc = (orient["sn"], orient["dn"]) if axis == 0 else (orient["sm"], orient["dm"])
+        m0, bits, confident = _axis_bits(tt, off_line, off_cross, sh, dr, shc, drc)
+        q0, score, margin = _search(bits, dr, code_bits)
+        # Site index of the centre site along this axis: line t (thumbnail m0 + 3t) has
+        # pattern index 3 (q0 + dr t) + 1 = i_c + dr (m0 + 3t).
+        i_c = 3 * q0 + 1 - dr * int(m0[0])
+        # Confident bits that disagree with the code at the chosen position: a clean read has
+        # none; a garbled one (rings of a defocused view, a smudge) has several.
+        code = code_stream(code_bits).astype(np.int64) * 2 - 1
+        q = q0 + dr * np.arange(len(bits))
+        inside = (q >= 0) & (q < len(code))
+        expected = np.where(inside, code[np.clip(q, 0, len(code) - 1)], 0)
+        mismatches = int(((np.abs(bits) >= 0.5) & (np.sign(bits) != expected)).sum())
+        axes.append({"direction": dr, "bits": bits.round(3).tolist(), "bits_read": confident,
+                     "margin": margin, "score": score, "index": i_c, "q0": q0,
+                     "mismatches": mismatches})
+    details["axes"] = axes
+    # Which lobe is pattern x (DESIGN: right-handed pair, 4 rotations).
+    d1, d2 = axes[0]["direction"], axes[1]["direction"]
+    if d1 == d2:
+        ax_x, ax_y = 0, 1
+    else:
+        ax_x, ax_y = 1, 0
+    gx = np.array(lat.g[ax_x]) * axes[ax_x]["direction"]
+    gy = np.array(lat.g[ax_y]) * axes[ax_y]["direction"]
+    cx = phases[ax_x] * axes[ax_x]["direction"]
+    cy = phases[ax_y] * axes[ax_y]["direction"]
+    ax_ = math.atan2(gx[1], gx[0])
+    ay_ = math.atan2(gy[1], gy[0]) - math.pi / 2
+    alpha = math.remainder(ax_ + 0.5 * math.remainder(ay_ - ax_, 2 * math.pi), 2 * math.pi)
+    fine = (period_um * cx / (2 * math.pi), period_um * cy / (2 * math.pi))
+    bits_read = min(a["bits_read"] for a in axes)
+    margin = min(a["margin"] for a in axes)
+    details["seconds"] = time.perf_counter() - t0
+    length = sites_per_axis(code_bits)
+    if bits_read < min_bits:
+        return refuse(f"only {bits_read} code bits read with confidence on the weaker axis "
+                      f"(need {min_bits})", pixel=measured_pixel, period=period_px,
+                      bits=bits_read, margin=margin, fine=fine)
+    mismatches = max(a["mismatches"] for a in axes)
+    if mismatches > max_mismatches:
+        return refuse(f"{mismatches} confidently read bits disagree with the code at the best "
+                      f"position (allowed {max_mismatches}): a garbled reading",
+                      pixel=measured_pixel, period=period_px, bits=bits_read, margin=margin,
+                      fine=fine)
+    if margin < min_margin:
+        return refuse(f"the best code position beats the second best by only {margin:.2f} "
+                      f"bits (need {min_margin:g})", pixel=measured_pixel, period=period_px,
+                      bits=bits_read, margin=margin, fine=fine)
+    i_x, i_y = axes[ax_x]["index"], axes[ax_y]["index"]
+    if not (0 <= i_x < length and 0 <= i_y < length):
+        return refuse("the decoded position lies outside the pattern", pixel=measured_pixel,
+                      period=period_px, bits=bits_read, margin=margin, fine=fine)
+    x_um = period_um * i_x + fine[0]
+    y_um = period_um * i_y + fine[1]
+    return PatternPose(x_um, y_um, alpha, measured_pixel, True, bits_read, margin, "",
+                       period_px=period_px, fine_um=fine, index=(i_x, i_y), details=details)

@@ -1,0 +1,137 @@
+"""In-focus views of the pattern at known poses, clean or degraded on purpose, for testing the
+XY/alpha decoder (small views, heavy noise, defocus, occlusion, blank frames).
+
+Every view is a window of the full frame of a set-up, so that its truth is the pose of the
+window's own centre pixel (W/2, H/2): ``truth_for_window``.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Iterator
+
+import numpy as np
+import torch
+
+from holopose.optics.propagate import angular_spectrum
+from holopose.optics.setup import SetUp
+from holopose.pattern.frame import Pose, camera_to_pattern
+from holopose.simulate.hologram import infocus_field
+
+__all__ = ["View", "DEGRADATIONS", "truth_for_window", "render_view", "random_views"]
+
+#: Kinds of views :func:`random_views` draws.
+DEGRADATIONS = ("clean", "noisy", "defocus", "occluded", "small", "field", "blank")
+
+
+@dataclass
+class View:
+    """One test view: the data, its truth and how it was made."""
+
+    data: np.ndarray            # (H, W) float32 intensity, or complex64 field
+    truth: Pose                 # pose of the view's own centre pixel (W/2, H/2)
+    kind: str
+    params: dict[str, Any] = field(default_factory=dict)
+
+
+def truth_for_window(setup: SetUp, pose: Pose, window: tuple[int, int, int, int]) -> Pose:
+    """The pose of a window's centre pixel (W/2, H/2), given the pose of the full frame's."""
+    r0, c0, h, w = window
+    full_h, full_w = setup.shape
+    dv = (r0 + h // 2 - full_h // 2) * setup.pixel_um
+    du = (c0 + w // 2 - full_w // 2) * setup.pixel_um
+    x, y = camera_to_pattern(pose, du, dv)
+    return pose.replace(x_um=float(x), y_um=float(y))
+
+
+def render_view(setup: SetUp, pose: Pose, size: int, *, rng: np.random.Generator,
+                kind: str = "clean", photons: float = 400.0) -> View:
+    """Render one view (size x size, the top-left window of the frame) of kind ``kind``."""
+    if kind not in DEGRADATIONS:
+        raise ValueError(f"kind must be one of {DEGRADATIONS}, got {kind!r}")
+    if size > min(setup.shape):
+        setup = setup.replace(shape=(size, size))
+    window = (0, 0, size, size)
+    truth = truth_for_window(setup, pose, window)
+    u = infocus_field(setup, pose, window=window).numpy().astype(np.complex64)
+    return degrade(setup, u, truth, kind, rng=rng, photons=photons)
+
+
+def degrade(setup: SetUp, field_np: np.ndarray, truth: Pose, kind: str, *,
+            rng: np.random.Generator, photons: float = 400.0) -> View:
+    """Turn an in-focus field (unit background) into a view of kind ``kind``."""
+    if kind not in DEGRADATIONS:
+        raise ValueError(f"kind must be one of {DEGRADATIONS}, got {kind!r}")
+    size = field_np.shape[0]
+    params: dict[str, Any] = {"size": size}
+    if kind == "blank":
+        level = photons * rng.uniform(0.5, 1.5)
+        data = rng.poisson(np.full(field_np.shape, level)).astype(np.float32)
+        return View(data, truth, kind, params)
+    if kind == "defocus":
+        dz = float(rng.choice([-1, 1]) * rng.uniform(2.0, 40.0))
+        params["defocus_um"] = dz
+        field_np = angular_spectrum(torch.from_numpy(field_np), dz,
+                                    wavelength_um=setup.wavelength_um,
+                                    pixel_um=setup.pixel_um).numpy().astype(np.complex64)
+    if kind == "field":
+        sigma = float(rng.uniform(0.02, 0.3))
+        params["noise_sigma"] = sigma
+        noise = (rng.standard_normal(field_np.shape) + 1j * rng.standard_normal(field_np.shape))
+        data = (field_np + sigma / math.sqrt(2) * noise).astype(np.complex64)
+        return View(data, truth, kind, params)
+    intensity = np.abs(field_np) ** 2
+    if kind == "noisy":
+        # Photon-starved frames plus strong read noise: the dot contrast is near the noise.
+        level = float(rng.uniform(3.0, 30.0))
+        read = float(rng.uniform(1.0, 6.0))
+        params.update(photons=level, read_noise=read)
+        data = rng.poisson(intensity * level) + read * rng.standard_normal(intensity.shape)
+    else:
+        data = rng.poisson(intensity * photons).astype(np.float64)
+    if kind == "occluded":
+        frac = float(rng.uniform(0.3, 0.9))
+        params["occluded_fraction"] = frac
+        side = int(round(size * frac))
+        if rng.random() < 0.5:   # a band across the view
+            r0 = int(rng.integers(0, size - side + 1))
+            sl = (slice(r0, r0 + side), slice(None)) if rng.random() < 0.5 else \
+                (slice(None), slice(r0, r0 + side))
+        else:                    # a square
+            side = int(round(size * math.sqrt(frac)))
+            a, b = (int(rng.integers(0, size - side + 1)) for _ in range(2))
+            sl = (slice(a, a + side), slice(b, b + side))
+        data[sl] = rng.poisson(np.full(data[sl].shape, photons * float(intensity.mean())))
+    return View(data.astype(np.float32), truth, kind, params)
+
+
+def random_views(setup: SetUp, n: int, *, seed: int, kinds: tuple[str, ...] = DEGRADATIONS,
+                 sizes: tuple[int, ...] = (640, 768, 1024), small_sizes: tuple[int, ...] =
+                 (160, 256, 384, 512), views_per_render: int = 3, margin_sites: int = 100
+                 ) -> Iterator[View]:
+    """``n`` views at random poses over the whole encoded area, alpha over the full circle.
+
+    Each rendered (1024 x 1024) in-focus field gives ``views_per_render`` views: windows of
+    random size and position, each with its own degradation (cycling through ``kinds``).
+    """
+    rng = np.random.default_rng(seed)
+    p, length = setup.pattern.period_um, setup.pattern.sites_per_axis
+    lo, hi = margin_sites * p, (length - margin_sites) * p
+    full = max(sizes + small_sizes)
+    frame = setup.replace(shape=(full, full))
+    k = 0
+    while k < n:
+        pose = Pose(x_um=float(rng.uniform(lo, hi)), y_um=float(rng.uniform(lo, hi)),
+                    alpha_rad=float(rng.uniform(-math.pi, math.pi)))
+        u = infocus_field(frame, pose).numpy().astype(np.complex64)
+        for _ in range(min(views_per_render, n - k)):
+            kind = kinds[k % len(kinds)]
+            size = int(rng.choice(small_sizes if kind == "small" else sizes))
+            r0, c0 = (int(rng.integers(0, full - size + 1)) for _ in range(2))
+            truth = truth_for_window(frame, pose, (r0, c0, size, size))
+            view = degrade(frame, u[r0:r0 + size, c0:c0 + size].copy(), truth,
+                           "clean" if kind == "small" else kind, rng=rng)
+            view.kind = kind
+            view.params["window"] = [r0, c0]
+            yield view
+            k += 1
