@@ -23,6 +23,15 @@ def open_log(path: Path, fields: list[str], comment: str) -> tuple[IO[str], csv.
     return fh, writer, done
 
 
+def pose_errors(result, truth) -> tuple[float, float, float]:
+    """(X, Y errors in nm, alpha error in urad) of a decoded PatternPose; NaN if not decoded."""
+    import math
+    if not result.decoded:
+        return float("nan"), float("nan"), float("nan")
+    return ((result.x_um - truth.x_um) * 1e3, (result.y_um - truth.y_um) * 1e3,
+            math.remainder(result.alpha_rad - truth.alpha_rad, 2 * math.pi) * 1e6)
+
+
 def read_rows(path: Path) -> list[dict[str, str]]:
     return list(csv.DictReader(line for line in path.open() if not line.startswith("#")))
 

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from _records import error_summary, open_log, read_rows
+from _records import error_summary, open_log, pose_errors, read_rows
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -63,12 +63,8 @@ def main(argv: list[str] | None = None) -> int:
         for tag, data in (("holo", field), ("img", view.data)):
             r = decode_pattern(data, period_um=p, code_bits=bits)
             row[f"{tag}_decoded"] = int(r.decoded)
-            ok = r.decoded
-            row[f"{tag}_err_x_nm"] = (r.x_um - pose.x_um) * 1e3 if ok else float("nan")
-            row[f"{tag}_err_y_nm"] = (r.y_um - pose.y_um) * 1e3 if ok else float("nan")
-            row[f"{tag}_err_alpha_urad"] = (math.remainder(r.alpha_rad - pose.alpha_rad,
-                                                           2 * math.pi) * 1e6 if ok
-                                            else float("nan"))
+            (row[f"{tag}_err_x_nm"], row[f"{tag}_err_y_nm"],
+             row[f"{tag}_err_alpha_urad"]) = pose_errors(r, pose)
         w.writerow(row)
         fh.flush()
     fh.close()

@@ -13,12 +13,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from pathlib import Path
 
 import torch
-from _records import error_summary, open_log, read_rows
+from _records import error_summary, open_log, pose_errors, read_rows
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -50,10 +49,7 @@ def main(argv: list[str] | None = None) -> int:
             continue
         r = decode_pattern(view.data, period_um=p, code_bits=bits, **kw)
         t = view.truth
-        ex = (r.x_um - t.x_um) * 1e3 if r.decoded else float("nan")
-        ey = (r.y_um - t.y_um) * 1e3 if r.decoded else float("nan")
-        ea = math.remainder(r.alpha_rad - t.alpha_rad, 2 * math.pi) * 1e6 if r.decoded \
-            else float("nan")
+        ex, ey, ea = pose_errors(r, t)
         # A decode is right when it lands within a quarter period of the truth.
         correct = r.decoded and abs(ex) < 250 * p and abs(ey) < 250 * p
         d = r.details
