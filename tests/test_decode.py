@@ -207,6 +207,13 @@ def test_cli_decode_hologram_and_image(tmp_path, frame):
     assert rec["decoded"], rec["reason"]
     assert abs(rec["x_um"] - pose.x_um) < 0.02 and abs(rec["y_um"] - pose.y_um) < 0.02
     assert rec["time_ms"] > 0
+    # The same through a reconstructed field file.
+    npz = tmp_path / "f.npz"
+    assert runner.invoke(cli, ["reconstruct", str(path), "--z-um", "42", "--out",
+                               str(npz)]).exit_code == 0
+    out = runner.invoke(cli, ["decode", str(npz), "--json"], catch_exceptions=False)
+    rec2 = json.loads(out.output.strip().splitlines()[-1])
+    assert rec2["decoded"] and abs(rec2["x_um"] - rec["x_um"]) < 0.5
     # A plain image is decoded as it is; a blank one says why.
     blank = write_image(tmp_path / "b.png", np.random.default_rng(0).integers(
         0, 255, (700, 700)).astype(np.uint8))

@@ -15,12 +15,18 @@ from holopose.simulate.hologram import simulate_batch
 __all__ = ["bench_simulate", "bench_z", "bench_xy"]
 
 
-def _median_time(fn, repeats: int) -> tuple[float, list[float]]:
-    times = []
+def _median_time(fn, repeats: int, budget_s: float | None = None
+                 ) -> tuple[float, list[float]]:
+    """Median wall time of ``fn`` over ``repeats`` calls, or fewer (at least 3) when they would
+    take more than ``budget_s`` seconds in all (large models on a small CPU)."""
+    times: list[float] = []
+    start = time.perf_counter()
     for _ in range(repeats):
         t0 = time.perf_counter()
         fn()
         times.append(time.perf_counter() - t0)
+        if budget_s is not None and len(times) >= 3 and time.perf_counter() - start > budget_s:
+            break
     return statistics.median(times), times
 
 
@@ -62,10 +68,13 @@ def bench_simulate(*, size: int = 1024, repeats: int = 7, z_um: float = 90.0,
             "cpu": platform.processor() or platform.machine(), "torch": torch.__version__}
 
 
-def _latency(fn, repeats: int, warmup: int = 5) -> float:
-    for _ in range(warmup):
+def _latency(fn, repeats: int, warmup: int = 5, budget_s: float = 20.0) -> float:
+    start = time.perf_counter()
+    for k in range(warmup):
         fn()
-    t, _ = _median_time(fn, repeats)
+        if k >= 1 and time.perf_counter() - start > budget_s / 4:
+            break
+    t, _ = _median_time(fn, repeats, budget_s)
     return t
 
 

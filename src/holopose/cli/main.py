@@ -350,11 +350,27 @@ def focus(file: str, method: str, crops: int | None, seed: int | None, z_range: 
 def decode(file: str, z_um: float | None, period_um: float | None, code_bits: int | None,
            pixel_um: float | None, detect_carrier: bool, page: int, setup_path: str | None,
            as_json: bool) -> None:
-    """Absolute X, Y and alpha of the megarena pattern in FILE."""
+    """Absolute X, Y and alpha of the megarena pattern in FILE.
+
+    FILE: a hologram (with --z-um), an in-focus image, or a complex field (.npz from
+    `holopose reconstruct`, or a complex .npy).
+    """
     import time
     from holopose.io import read_image
     from holopose.pattern.decode import decode_pattern
-    img = read_image(file, page=page)
+    if Path(file).suffix.lower() == ".npz":   # a complex field from `holopose reconstruct`
+        try:
+            with np.load(file, allow_pickle=False) as npz:
+                img = npz["field"]
+                if pixel_um is None and "pixel_um" in npz:
+                    pixel_um = float(npz["pixel_um"])
+        except (KeyError, ValueError, OSError) as exc:
+            raise ValueError(f"{file} is not a field written by `holopose reconstruct --out "
+                             f"F.npz` ({exc})") from exc
+        if z_um is not None:
+            raise ValueError(f"{file} holds a reconstructed field already; drop --z-um")
+    else:
+        img = read_image(file, page=page)
     setup = _load_setup(setup_path, img.shape[-2:])
     t0 = time.perf_counter()
     data: Any = img
