@@ -87,7 +87,7 @@ def main(argv: list[str] | None = None) -> int:
                 with torch.cuda.graph(graph):
                     static_out = model.net(static_in)
                 row["cuda_graph_batch1_ms"] = _median_ms(graph.replay, repeats, sync)
-                del static_out
+                row["graph_output_shape"] = list(static_out.shape)
         record["rows"].append(row)
         print(json.dumps(row), flush=True)
     lines = ["| model | input | H2D batch-1 (ms) | eager batch-1 (ms) | CUDA graph batch-1 (ms) "
