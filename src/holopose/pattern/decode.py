@@ -236,7 +236,7 @@ def _parabolic(m: torch.Tensor, r: int, c: int) -> tuple[float, float]:
 
 def measure_lattice(image: torch.Tensor, *, min_period_px: float = 4.0,
                     max_period_px: float = 40.0, min_strength: float = 12.0,
-                    refinements: int = 2) -> Lattice:
+                    refinements: int = 2, diagonals: bool = True) -> Lattice:
     """The two fundamental lobes of a contrast image (see :func:`contrast_image`).
 
     Args:
@@ -245,6 +245,7 @@ def measure_lattice(image: torch.Tensor, *, min_period_px: float = 4.0,
         min_strength: a lobe's peak must exceed this many times the median spectral magnitude of
             the band.
         refinements: refits of each lobe with the pass band re-centred on the last estimate.
+        diagonals: also fit the diagonal lobes g1 +- g2 and combine the four.
     """
     h, w = image.shape
     win = _hann(h)[:, None] * _hann(w)[None, :]
@@ -289,10 +290,10 @@ def measure_lattice(image: torch.Tensor, *, min_period_px: float = 4.0,
         # The pass band must be centred on the true lobe frequency for the code's gaps (real
         # dips of the baseband amplitude) to leave its phase alone: refine, then refit there.
         for _ in range(refinements):
-            (g_col, g_row), _, _ = _fit_lobe(spec, h, w, kr, kc)
+            (g_col, g_row), *_ = _fit_lobe(spec, h, w, kr, kc)
             kr, kc = g_row * h, g_col * w
         lobes.append(_fit_lobe(spec, h, w, kr, kc))
-    (g1, c1_, rms1), (g2, c2_, rms2) = lobes
+    (g1, c1_, rms1, pow1), (g2, c2_, rms2, pow2) = lobes
     n1, n2 = math.hypot(*g1), math.hypot(*g2)
     cos12 = (g1[0] * g2[0] + g1[1] * g2[1]) / (n1 * n2)
     if abs(n1 / n2 - 1) > 0.01 or abs(cos12) > math.sin(math.radians(0.5)):
@@ -302,17 +303,67 @@ def measure_lattice(image: torch.Tensor, *, min_period_px: float = 4.0,
                               f"{math.degrees(math.acos(max(-1, min(1, cos12)))):.1f} deg apart)")
     if g1[0] * g2[1] - g1[1] * g2[0] < 0:
         g2, c2_ = (-g2[0], -g2[1]), -c2_
-    wrap = lambda p: math.remainder(p, 2 * math.pi)  # noqa: E731
-    return Lattice(True, (g1, g2), (wrap(c1_), wrap(c2_)), strengths, (rms1, rms2))
+    if diagonals:
+        g1, g2, c1_, c2_ = _with_diagonals(spec, h, w, (g1, c1_, pow1), (g2, c2_, pow2),
+                                           math.hypot(*g1))
+    return Lattice(True, (g1, g2), (_wrap(c1_), _wrap(c2_)), strengths, (rms1, rms2))
 
 
-def _fit_lobe(spec: torch.Tensor, h: int, w: int, kr: float, kc: float
-              ) -> tuple[tuple[float, float], float, float]:
+def _wrap(p: float) -> float:
+    return math.remainder(p, 2 * math.pi)
+
+
+def _with_diagonals(spec: torch.Tensor, h: int, w: int, lobe1: tuple, lobe2: tuple,
+                    band: float) -> tuple[tuple[float, float], tuple[float, float], float, float]:
+    """Refine the two fundamentals with the diagonal lobes g1 + g2 and g1 - g2.
+
+    They carry the same lattice at sqrt(2) times the frequency (a longer lever for the angle)
+    and about 0.6 of the amplitude: a weighted least-squares over the four lobes. A diagonal
+    lobe's phase equals c1 +- c2 up to a constant 0 or pi (the sign of the dot's transfer at that
+    frequency, and the polarity), snapped; a diagonal whose phase does not then agree to 0.5 rad
+    is left out.
+    """
+    (g1, c1, p1), (g2, c2, p2) = lobe1, lobe2
+    g1a, g2a = np.array(g1), np.array(g2)
+    rows_g, rhs_g, rows_c, rhs_c, weights = [[1, 0], [0, 1]], [g1a, g2a], [[1, 0], [0, 1]],         [0.0, 0.0], [p1, p2]
+    for sign in (1, -1):
+        gd = g1a + sign * g2a
+        flip = -1 if gd[0] < 0 else 1        # the rfft half plane holds -gd then
+        kc, kr = flip * gd[0] * w, flip * gd[1] * h
+        if kc >= spec.shape[1] - 2 or abs(kr) >= h / 2 - 2:
+            continue
+        g, phase, _, power = _fit_lobe(spec, h, w, kr, kc, band_cpp=band)
+        g, phase = flip * np.array(g), flip * phase
+        r = _wrap(phase - c1 - sign * c2)
+        r = _wrap(r - math.pi) if abs(r) > math.pi / 2 else r
+        if abs(r) > 0.5:
+            continue
+        rows_g.append([1, sign])
+        rhs_g.append(g)
+        rows_c.append([1, sign])
+        rhs_c.append(r)
+        weights.append(power)
+    if len(weights) == 2:
+        return g1, g2, c1, c2
+    a = np.array(rows_g, dtype=float)
+    sw = np.sqrt(np.array(weights) / max(weights))[:, None]
+    sol_g = np.linalg.lstsq(a * sw, np.array(rhs_g) * sw, rcond=None)[0]
+    sol_c = np.linalg.lstsq(a * sw, np.array(rhs_c)[:, None] * sw, rcond=None)[0].ravel()
+    return (tuple(float(v) for v in sol_g[0]), tuple(float(v) for v in sol_g[1]),
+            c1 + float(sol_c[0]), c2 + float(sol_c[1]))
+
+
+def _fit_lobe(spec: torch.Tensor, h: int, w: int, kr: float, kc: float,
+              band_cpp: float | None = None
+              ) -> tuple[tuple[float, float], float, float, float]:
     """Demodulate one lobe (spectrum crop -> decimated baseband) and fit its phase plane.
 
-    Returns ((g_col, g_row) cycles/px, phase at the centre pixel (rad), weighted fit rms).
+    ``band_cpp`` sets the pass band (default: the lobe's own frequency; the fundamental's for
+    a diagonal lobe, whose neighbours are as close).
+    Returns ((g_col, g_row) cycles/px, phase at the centre pixel (rad), weighted fit rms,
+    baseband power (for weighting lobes against each other)).
     """
-    f = math.hypot(kr / h, kc / w)
+    f = math.hypot(kr / h, kc / w) if band_cpp is None else band_cpp
     # Pass band: Gaussian of sigma f/12 (the code's side lobes sit f/3 away), crop of +-f/3.
     half_r = max(2, int(math.ceil(h * f / 3)))
     half_c = max(2, int(math.ceil(w * f / 3)))
@@ -343,6 +394,7 @@ def _fit_lobe(spec: torch.Tensor, h: int, w: int, kr: float, kc: float
                         -2 * math.pi * ((kr - r0) / h * yy + (kc - c0) / w * xx))
     z = base.to(torch.complex128) * resid
     wgt = z.abs() ** 2
+    power = float(wgt.mean())
     wgt = wgt / wgt.max()
     # Reference the phase to the strongest sample; unwrap what is left (a small ramp when the
     # starting frequency was good, several turns when a partly hidden lobe misled it).
@@ -365,7 +417,7 @@ def _fit_lobe(spec: torch.Tensor, h: int, w: int, kr: float, kc: float
     g_row = kr / h + b / (2 * math.pi)
     # Phase at the centre pixel: the carrier's (kr, kc) part plus the fitted offset.
     phase = c + float(torch.angle(ref)) + 2 * math.pi * (kc / w * (w // 2) + kr / h * (h // 2))
-    return (g_col, g_row), phase, rms
+    return (g_col, g_row), phase, rms, power
 
 
 # --------------------------------------------------------------------------- thumbnail
