@@ -37,16 +37,15 @@ def main(argv: list[str] | None = None) -> int:
     setup = SetUp.default()
     p, bits = setup.pattern.period_um, setup.pattern.code_bits
     kw = {"min_margin": 0.0, "min_bits": 0, "max_mismatches": 10 ** 6,
-          "min_cell_margin": 0.0} if args.calibrate else {}
+          "min_cell_margin": 0.0, "max_sigma_um": float("inf")} if args.calibrate else {}
     fields = ["view", "kind", "size", "decoded", "correct", "reason", "bits_read", "margin",
               "cell_margin", "polarity_margin", "mismatches", "err_x_nm", "err_y_nm",
-              "err_alpha_urad", "seconds", "params"]
+              "err_alpha_urad", "sigma_x_nm", "sigma_y_nm", "sigma_alpha_urad", "seconds",
+              "params"]
     fh, writer, done = open_log(args.out, fields, f"xy_stress seed={args.seed} "
                                 f"calibrate={args.calibrate} units: nm, urad, s")
-    gen = random_views(setup, args.views, seed=args.seed)
-    for k, view in enumerate(tqdm(gen, total=args.views, unit="view")):
-        if k < done:
-            continue
+    gen = random_views(setup, args.views, seed=args.seed, start=done)
+    for k, view in enumerate(tqdm(gen, total=args.views, initial=done, unit="view"), done):
         r = decode_pattern(view.data, period_um=p, code_bits=bits, **kw)
         t = view.truth
         ex, ey, ea = pose_errors(r, t)
@@ -62,7 +61,11 @@ def main(argv: list[str] | None = None) -> int:
                          "mismatches": max((a["mismatches"] for a in d.get("axes", [])),
                                            default=-1),
                          "err_x_nm": f"{ex:.3f}", "err_y_nm": f"{ey:.3f}",
-                         "err_alpha_urad": f"{ea:.3f}", "seconds": f"{d.get('seconds', 0):.4f}",
+                         "err_alpha_urad": f"{ea:.3f}",
+                         "sigma_x_nm": f"{r.sigma_um[0] * 1e3:.3f}",
+                         "sigma_y_nm": f"{r.sigma_um[1] * 1e3:.3f}",
+                         "sigma_alpha_urad": f"{r.sigma_alpha_rad * 1e6:.3f}",
+                         "seconds": f"{d.get('seconds', 0):.4f}",
                          "params": json.dumps(view.params)})
         fh.flush()
     fh.close()

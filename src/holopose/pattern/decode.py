@@ -27,7 +27,7 @@ import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -51,7 +51,8 @@ class Lattice:
     ``g`` are the lobes' frequency vectors (cycles/px, (along columns, along rows)), ``phase``
     their phases at the centre pixel (W/2, H/2) (rad, in (-pi, pi]); the pair is right-handed
     (g1 x g2 > 0 with rows downwards), as pattern x and y are. Which lobe is pattern x, and its
-    sign, is what the code reading tells (4 rotations).
+    sign, is what the code reading tells (4 rotations). ``sigma_phase`` (rad) and
+    ``sigma_angle`` (rad) are 1-sigma uncertainties from the plane fits' residuals.
     """
 
     found: bool
@@ -60,6 +61,8 @@ class Lattice:
     strength: tuple[float, float] = (0.0, 0.0)
     fit_rms_rad: tuple[float, float] = (0.0, 0.0)
     reason: str = ""
+    sigma_phase: tuple[float, float] = (float("nan"), float("nan"))
+    sigma_angle: tuple[float, float] = (float("nan"), float("nan"))
 
     @property
     def period_px(self) -> float:
@@ -87,6 +90,8 @@ class PatternPose:
         fine_um: the sub-period position (x, y) within a period, um, in [-P/2, P/2) -- known
             whenever the lattice is (and the orientation), useful for tracking.
         index: absolute site indices (i, j) of the site nearest the centre (None unless decoded).
+        sigma_um: 1-sigma uncertainty of (x, y) from the phase fits' residuals, um.
+        sigma_alpha_rad: 1-sigma uncertainty of alpha, rad.
         details: per-axis bits, margins, polarity, lattice and timings.
     """
 
@@ -101,11 +106,14 @@ class PatternPose:
     period_px: float = float("nan")
     fine_um: tuple[float, float] = (float("nan"), float("nan"))
     index: tuple[int, int] | None = None
+    sigma_um: tuple[float, float] = (float("nan"), float("nan"))
+    sigma_alpha_rad: float = float("nan")
     details: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d["fine_um"] = list(self.fine_um)
+        d["sigma_um"] = list(self.sigma_um)
         d["index"] = list(self.index) if self.index is not None else None
         return d
 
@@ -293,7 +301,7 @@ def measure_lattice(image: torch.Tensor, *, min_period_px: float = 4.0,
             (g_col, g_row), *_ = _fit_lobe(spec, h, w, kr, kc)
             kr, kc = g_row * h, g_col * w
         lobes.append(_fit_lobe(spec, h, w, kr, kc))
-    (g1, c1_, rms1, pow1), (g2, c2_, rms2, pow2) = lobes
+    (g1, c1_, rms1, pow1, sp1, ss1), (g2, c2_, rms2, pow2, sp2, ss2) = lobes
     n1, n2 = math.hypot(*g1), math.hypot(*g2)
     cos12 = (g1[0] * g2[0] + g1[1] * g2[1]) / (n1 * n2)
     if abs(n1 / n2 - 1) > 0.01 or abs(cos12) > math.sin(math.radians(0.5)):
@@ -306,7 +314,10 @@ def measure_lattice(image: torch.Tensor, *, min_period_px: float = 4.0,
     if diagonals:
         g1, g2, c1_, c2_ = _with_diagonals(spec, h, w, (g1, c1_, pow1), (g2, c2_, pow2),
                                            math.hypot(*g1))
-    return Lattice(True, (g1, g2), (_wrap(c1_), _wrap(c2_)), strengths, (rms1, rms2))
+    # Uncertainties of the two fundamentals alone (conservative when diagonals are used).
+    sigma_angle = tuple(ss / (2 * math.pi * math.hypot(*g)) for ss, g in ((ss1, g1), (ss2, g2)))
+    return Lattice(True, (g1, g2), (_wrap(c1_), _wrap(c2_)), strengths, (rms1, rms2),
+                   sigma_phase=(sp1, sp2), sigma_angle=sigma_angle)
 
 
 def _wrap(p: float) -> float:
@@ -332,7 +343,8 @@ def _with_diagonals(spec: torch.Tensor, h: int, w: int, lobe1: tuple, lobe2: tup
         kc, kr = flip * gd[0] * w, flip * gd[1] * h
         if kc >= spec.shape[1] - 2 or abs(kr) >= h / 2 - 2:
             continue
-        g, phase, _, power = _fit_lobe(spec, h, w, kr, kc, band_cpp=band)
+        fit = _fit_lobe(spec, h, w, kr, kc, band_cpp=band)
+        g, phase, power = fit.g, fit.phase, fit.power
         g, phase = flip * np.array(g), flip * phase
         r = _wrap(phase - c1 - sign * c2)
         r = _wrap(r - math.pi) if abs(r) > math.pi / 2 else r
@@ -353,15 +365,22 @@ def _with_diagonals(spec: torch.Tensor, h: int, w: int, lobe1: tuple, lobe2: tup
             c1 + float(sol_c[0]), c2 + float(sol_c[1]))
 
 
+class _LobeFit(NamedTuple):
+    g: tuple[float, float]       # (along columns, along rows), cycles/px
+    phase: float                 # at the centre pixel, rad
+    rms: float                   # weighted residual of the plane, rad
+    power: float                 # mean baseband power (weights lobes against each other)
+    sigma_phase: float           # 1-sigma uncertainty of the centre phase, rad
+    sigma_slope: float           # 1-sigma uncertainty of the phase slope, rad/px
+
+
 def _fit_lobe(spec: torch.Tensor, h: int, w: int, kr: float, kc: float,
-              band_cpp: float | None = None
-              ) -> tuple[tuple[float, float], float, float, float]:
+              band_cpp: float | None = None) -> _LobeFit:
     """Demodulate one lobe (spectrum crop -> decimated baseband) and fit its phase plane.
 
     ``band_cpp`` sets the pass band (default: the lobe's own frequency; the fundamental's for
     a diagonal lobe, whose neighbours are as close).
-    Returns ((g_col, g_row) cycles/px, phase at the centre pixel (rad), weighted fit rms,
-    baseband power (for weighting lobes against each other)).
+    Returns the fit with its uncertainties (see :class:`_LobeFit`).
     """
     f = math.hypot(kr / h, kc / w) if band_cpp is None else band_cpp
     # Pass band: Gaussian of sigma f/12 (the code's side lobes sit f/3 away), crop of +-f/3.
@@ -412,12 +431,20 @@ def _fit_lobe(spec: torch.Tensor, h: int, w: int, kr: float, kc: float,
     sol = torch.linalg.lstsq(a_mat * sw, (phi[sel] * sw.flatten())[:, None]).solution.flatten()
     res = (phi[sel] - a_mat @ sol) * sw.flatten()
     rms = float(torch.sqrt((res ** 2).sum() / (wgt[sel].sum())))
+    # Covariance of (a, b, c): residual variance x (A^T W A)^-1, inflated by the
+    # oversampling of the decimated baseband (its samples are correlated over the inverse
+    # width of the Gaussian pass band).
+    aw = a_mat * sw
+    s2 = float((res ** 2).sum()) / max(1, int(sel.sum()) - 3)
+    oversampling = (mr * mc) / (4 * math.pi * (sigma * h) * (sigma * w))
+    cov = s2 * max(1.0, oversampling) * torch.linalg.inv(aw.T @ aw)
     a, b, c = (float(v) for v in sol)
     g_col = kc / w + a / (2 * math.pi)
     g_row = kr / h + b / (2 * math.pi)
     # Phase at the centre pixel: the carrier's (kr, kc) part plus the fitted offset.
     phase = c + float(torch.angle(ref)) + 2 * math.pi * (kc / w * (w // 2) + kr / h * (h // 2))
-    return (g_col, g_row), phase, rms, power
+    return _LobeFit((g_col, g_row), phase, rms, power, math.sqrt(float(cov[2, 2])),
+                    math.sqrt(0.5 * float(cov[0, 0] + cov[1, 1])))
 
 
 # --------------------------------------------------------------------------- thumbnail
@@ -584,8 +611,8 @@ def _search(bits: np.ndarray, direction: int, code_bits: int) -> tuple[int, floa
 def decode_pattern(image_or_field: Any, *, period_um: float, code_bits: int,
                    pixel_um: float | None = None, min_bits: int | None = None,
                    min_margin: float = 0.75, max_mismatches: int = 1,
-                   min_cell_margin: float = 0.15, pixel_tolerance: float = 0.03
-                   ) -> PatternPose:
+                   min_cell_margin: float = 0.15, pixel_tolerance: float = 0.03,
+                   max_sigma_um: float = 0.02) -> PatternPose:
     """Absolute in-plane pose of the megarena pattern in an in-focus image or complex field.
 
     Args:
@@ -602,6 +629,8 @@ def decode_pattern(image_or_field: Any, *, period_um: float, code_bits: int,
         max_mismatches: confident bits allowed to disagree with the code at the chosen
             position, per axis.
         min_cell_margin: margin needed between the best and second-best residue-cell fits.
+        max_sigma_um: largest 1-sigma uncertainty of the fine position (from the phase fits)
+            accepted, um.
 
     The default thresholds were chosen on a calibration run of ``benchmarks/xy_stress.py``
     (seed 1, 700 views) and checked on a different seed; see the README.
@@ -712,6 +741,9 @@ def decode_pattern(image_or_field: Any, *, period_um: float, code_bits: int,
     ay_ = math.atan2(gy[1], gy[0]) - math.pi / 2
     alpha = math.remainder(ax_ + 0.5 * math.remainder(ay_ - ax_, 2 * math.pi), 2 * math.pi)
     fine = (period_um * cx / (2 * math.pi), period_um * cy / (2 * math.pi))
+    sigma_um = (period_um * lat.sigma_phase[ax_x] / (2 * math.pi),
+                period_um * lat.sigma_phase[ax_y] / (2 * math.pi))
+    sigma_alpha = 0.5 * math.hypot(*lat.sigma_angle)
     bits_read = min(a["bits_read"] for a in axes)
     margin = min(a["margin"] for a in axes)
     details["seconds"] = time.perf_counter() - t0
@@ -734,7 +766,13 @@ def decode_pattern(image_or_field: Any, *, period_um: float, code_bits: int,
     if not (0 <= i_x < length and 0 <= i_y < length):
         return refuse("the decoded position lies outside the pattern", pixel=measured_pixel,
                       period=period_px, bits=bits_read, margin=margin, fine=fine)
+    if max(sigma_um) > max_sigma_um:
+        return refuse(f"the fine position is poorly measured (1-sigma {max(sigma_um) * 1e3:.0f}"
+                      f" nm > {max_sigma_um * 1e3:.0f} nm): too little of the pattern is seen "
+                      "with contrast", pixel=measured_pixel, period=period_px, bits=bits_read,
+                      margin=margin, fine=fine)
     x_um = period_um * i_x + fine[0]
     y_um = period_um * i_y + fine[1]
     return PatternPose(x_um, y_um, alpha, measured_pixel, True, bits_read, margin, "",
-                       period_px=period_px, fine_um=fine, index=(i_x, i_y), details=details)
+                       period_px=period_px, fine_um=fine, index=(i_x, i_y), sigma_um=sigma_um,
+                       sigma_alpha_rad=sigma_alpha, details=details)

@@ -18,7 +18,8 @@ from holopose.optics.setup import SetUp
 from holopose.pattern.frame import Pose, camera_to_pattern
 from holopose.simulate.hologram import infocus_field
 
-__all__ = ["View", "DEGRADATIONS", "truth_for_window", "render_view", "random_views"]
+__all__ = ["View", "DEGRADATIONS", "truth_for_window", "render_view", "degrade", "random_views",
+           "view_at"]
 
 #: Kinds of views :func:`random_views` draws.
 DEGRADATIONS = ("clean", "noisy", "defocus", "occluded", "small", "field", "blank")
@@ -107,24 +108,28 @@ def degrade(setup: SetUp, field_np: np.ndarray, truth: Pose, kind: str, *,
 
 def random_views(setup: SetUp, n: int, *, seed: int, kinds: tuple[str, ...] = DEGRADATIONS,
                  sizes: tuple[int, ...] = (640, 768, 1024), small_sizes: tuple[int, ...] =
-                 (160, 256, 384, 512), views_per_render: int = 3, margin_sites: int = 100
-                 ) -> Iterator[View]:
+                 (160, 256, 384, 512), views_per_render: int = 3, margin_sites: int = 100,
+                 start: int = 0) -> Iterator[View]:
     """``n`` views at random poses over the whole encoded area, alpha over the full circle.
 
     Each rendered (1024 x 1024) in-focus field gives ``views_per_render`` views: windows of
     random size and position, each with its own degradation (cycling through ``kinds``).
+    View k depends only on (seed, k): ``view_at(setup, seed, k)`` rebuilds it alone, and
+    ``start`` skips the views before it (resuming a run).
     """
-    rng = np.random.default_rng(seed)
     p, length = setup.pattern.period_um, setup.pattern.sites_per_axis
     lo, hi = margin_sites * p, (length - margin_sites) * p
     full = max(sizes + small_sizes)
     frame = setup.replace(shape=(full, full))
-    k = 0
+    k = start - start % views_per_render
     while k < n:
-        pose = Pose(x_um=float(rng.uniform(lo, hi)), y_um=float(rng.uniform(lo, hi)),
-                    alpha_rad=float(rng.uniform(-math.pi, math.pi)))
+        # Per-render and per-view generators: any view can be rebuilt alone (view_at).
+        prng = np.random.default_rng([seed, k // views_per_render])
+        pose = Pose(x_um=float(prng.uniform(lo, hi)), y_um=float(prng.uniform(lo, hi)),
+                    alpha_rad=float(prng.uniform(-math.pi, math.pi)))
         u = infocus_field(frame, pose).numpy().astype(np.complex64)
         for _ in range(min(views_per_render, n - k)):
+            rng = np.random.default_rng([seed, k, 1])
             kind = kinds[k % len(kinds)]
             size = int(rng.choice(small_sizes if kind == "small" else sizes))
             r0, c0 = (int(rng.integers(0, full - size + 1)) for _ in range(2))
@@ -133,5 +138,12 @@ def random_views(setup: SetUp, n: int, *, seed: int, kinds: tuple[str, ...] = DE
                            "clean" if kind == "small" else kind, rng=rng)
             view.kind = kind
             view.params["window"] = [r0, c0]
-            yield view
+            view.params["index"] = k
+            if k >= start:
+                yield view
             k += 1
+
+
+def view_at(setup: SetUp, seed: int, index: int, **kwargs: Any) -> View:
+    """View ``index`` of ``random_views(setup, ..., seed=seed, **kwargs)``, rebuilt alone."""
+    return next(random_views(setup, index + 1, seed=seed, start=index, **kwargs))
