@@ -11,7 +11,8 @@ import holopose as hp
 from holopose.cli.main import cli
 from holopose.io import write_image
 from holopose.pattern import Pose, decode_pattern, measure_lattice
-from holopose.simulate.views import degrade, random_views, render_view, truth_for_window
+from holopose.simulate.views import (degrade, random_views, render_view, truth_for_window,
+                                     view_at)
 
 SETUP = hp.SetUp.default()
 P = SETUP.pattern.period_um
@@ -143,6 +144,36 @@ def test_saturated_frame_is_refused(frame):
     img[:, :300] = 255
     res = decode_pattern(img, period_um=P, code_bits=N)
     assert not res.decoded and "saturated" in res.reason
+
+
+def test_uncertainty_is_reported_and_honest(frame):
+    pose, u = frame
+    rng = np.random.default_rng(8)
+    img = rng.poisson(np.abs(u) ** 2 * 400).astype(np.float32)
+    res = decode_pattern(img, period_um=P, code_bits=N)
+    assert res.decoded
+    assert all(0 < s < 0.005 for s in res.sigma_um) and 0 < res.sigma_alpha_rad < 5e-5
+    assert abs(res.x_um - pose.x_um) < 6 * res.sigma_um[0]
+    assert abs(res.y_um - pose.y_um) < 6 * res.sigma_um[1]
+
+
+def test_a_mostly_hidden_pattern_is_refused_or_right(frame):
+    """Only a thin frame of pattern left around an 80 % occluder: the fine part is then
+    poorly determined, and the decoder must say so rather than report it."""
+    pose, u = frame
+    img = (np.abs(u) ** 2).astype(np.float32)
+    img[100:920, 100:920] = img.mean()
+    res = decode_pattern(img, period_um=P, code_bits=N)
+    if res.decoded:
+        assert abs(res.x_um - pose.x_um) < 0.05 and abs(res.y_um - pose.y_um) < 0.05
+    else:
+        assert res.reason
+
+
+def test_views_rebuild_one_by_one():
+    views = list(random_views(SETUP, 4, seed=77, sizes=(640,), small_sizes=(256,)))
+    again = view_at(SETUP, 77, 3, sizes=(640,), small_sizes=(256,))
+    assert np.array_equal(views[3].data, again.data) and views[3].truth == again.truth
 
 
 def test_stress_sample_never_reports_a_wrong_position():

@@ -31,7 +31,6 @@ from typing import Any, NamedTuple
 
 import numpy as np
 import torch
-from skimage.restoration import unwrap_phase as _skimage_unwrap
 
 from holopose.pattern.code import code_stream, sites_per_axis, LFSR_TAPS
 
@@ -282,6 +281,7 @@ def measure_lattice(image: torch.Tensor, *, min_period_px: float = 4.0,
     masked2 = torch.where(d.abs() > math.radians(30), masked, torch.zeros_like(masked))
     r2, c2 = divmod(int(torch.argmax(masked2)), mag.shape[1])
     r1, r2 = int(row_idx[r1]), int(row_idx[r2])
+    (r1, c1), (r2, c2), switched = _fundamental_pair(spec, h, w, (r1, c1), (r2, c2))
     peaks = []
     for r, c in ((r1, c1), (r2, c2)):
         strength = float(spec[r, c].abs()) / noise
@@ -374,6 +374,63 @@ class _LobeFit(NamedTuple):
     sigma_slope: float           # 1-sigma uncertainty of the phase slope, rad/px
 
 
+def _local_peak(spec: torch.Tensor, h: int, kr: float, kc: float, radius: int = 2,
+                context: int = 8) -> tuple[int, int, float, float]:
+    """Strongest bin within +-radius of the (signed-row, any-sign column) position (kr, kc),
+    folded into the rfft half plane, and the median magnitude within +-context around it:
+    (row index, column, magnitude, median)."""
+    if kc < 0:
+        kr, kc = -kr, -kc
+    best = (0, 0, -1.0)
+    around = []
+    for dr in range(-context, context + 1):
+        for dc in range(-context, context + 1):
+            r, c = int(round(kr)) + dr, int(round(kc)) + dc
+            if c < 0:
+                r, c = -r, -c
+            if c >= spec.shape[1]:
+                continue
+            m = float(spec[r % h, c].abs())
+            around.append(m)
+            if abs(dr) <= radius and abs(dc) <= radius and m > best[2]:
+                best = (r % h, c, m)
+    return best + (float(np.median(around)),)
+
+
+def _fundamental_pair(spec: torch.Tensor, h: int, w: int, p1: tuple[int, int],
+                      p2: tuple[int, int]) -> tuple[tuple[int, int], tuple[int, int], int]:
+    """Make sure the two lobes are the lattice's fundamentals, not a harmonic pair.
+
+    Defocus (rings) or a transfer-function zero can make the second harmonics (2 g) or the
+    diagonal lobes (g1 +- g2) stronger than the fundamentals. Both pairs leave a clear lobe at
+    half of them -- g, or (d1 +- d2) / 2 -- where a true fundamental pair has none (the code's
+    structure puts energy only at multiples of g / 3). Returns the pair and how many times it
+    was replaced.
+    """
+    def signed(p: tuple[int, int]) -> np.ndarray:
+        r, c = p
+        return np.array([r if r <= h // 2 else r - h, c], dtype=float)
+
+    switched = 0
+    for _ in range(3):
+        a, b = signed(p1), signed(p2)
+        ref = min(float(spec[p1].abs()), float(spec[p2].abs()))
+        halves = [(a / 2, b / 2), ((a + b) / 2, (a - b) / 2)]
+        for u, v in halves:
+            pu, pv = _local_peak(spec, h, *u), _local_peak(spec, h, *v)
+            # A lattice lobe is sharp: far above its neighbourhood, unlike the broadband
+            # low-frequency content of the code itself.
+            sharp = min(pu[2] / (pu[3] + 1e-30), pv[2] / (pv[3] + 1e-30))
+            if min(pu[2], pv[2]) > 0.35 * ref and sharp > 40 \
+                    and min(np.hypot(*u), np.hypot(*v)) >= 3:
+                p1, p2 = (pu[0], pu[1]), (pv[0], pv[1])
+                switched += 1
+                break
+        else:
+            break
+    return p1, p2, switched
+
+
 def _fit_lobe(spec: torch.Tensor, h: int, w: int, kr: float, kc: float,
               band_cpp: float | None = None) -> _LobeFit:
     """Demodulate one lobe (spectrum crop -> decimated baseband) and fit its phase plane.
@@ -415,14 +472,17 @@ def _fit_lobe(spec: torch.Tensor, h: int, w: int, kr: float, kc: float,
     wgt = z.abs() ** 2
     power = float(wgt.mean())
     wgt = wgt / wgt.max()
-    # Reference the phase to the strongest sample; unwrap what is left (a small ramp when the
-    # starting frequency was good, several turns when a partly hidden lobe misled it).
+    # What is left of the lobe's frequency, from the mean phase step between neighbouring
+    # samples (robust to wraps and to pattern split into disconnected parts, which no
+    # unwrapping can join): remove it, then the phase left is small everywhere.
+    step_c = float(torch.angle((z[:, 1:] * z[:, :-1].conj()).sum())) / (w / mc)
+    step_r = float(torch.angle((z[1:, :] * z[:-1, :].conj()).sum())) / (h / mr)
+    z = z * torch.polar(torch.ones(1, dtype=torch.float64), -(step_c * xx + step_r * yy))
+    kc, kr = kc + step_c * w / (2 * math.pi), kr + step_r * h / (2 * math.pi)
+    wgt = z.abs() ** 2
+    wgt = wgt / wgt.max()
     ref = z.flatten()[int(torch.argmax(wgt))]
     phi = torch.angle(z * ref.conj() / ref.abs())
-    if float(phi.abs().max()) > 2.5:
-        weak = (wgt < 1e-3).numpy()
-        unwrapped = _skimage_unwrap(np.ma.masked_array(phi.numpy(), mask=weak))
-        phi = torch.from_numpy(np.ma.filled(unwrapped, 0.0))
     du = (xx - w // 2).expand(mr, mc)
     dv = (yy - h // 2).expand(mr, mc)
     sel = wgt > 1e-3
