@@ -54,10 +54,13 @@ def main() -> None:
         b = np.array(a["bits"])
         q = a["q0"] + a["direction"] * np.arange(len(b))
         ok = (q >= 0) & (q < len(code))
-        ax[2].bar(np.arange(len(b)) + 0.2 * k - 0.1, b, width=0.4, label=f"{name}: read")
-        ax[2].plot(np.arange(len(b))[ok], code[q[ok]] * 1.05 + 0.02 * k, "k_", ms=8)
+        colour = ("tab:blue", "tab:orange")[k]
+        x = np.arange(len(b)) + 0.2 * k - 0.1
+        ax[2].bar(x, b, width=0.4, color=colour, label=f"{name}: bits read")
+        ax[2].plot(x[ok], code[q[ok]] * 1.12, "_", color=colour, ms=7, mew=2,
+                   label=f"{name}: code at the decoded position")
     ax[2].set_ylim(-1.3, 1.3)
-    ax[2].set_title(f"soft bits vs code (black) at the decoded position\n"
+    ax[2].set_title(f"soft bits and the code at the decoded position\n"
                     f"{res.bits_read} bits, margin {res.margin:.1f} bits", fontsize=9)
     ax[2].set_xlabel("coding line")
     ax[2].legend(fontsize=7, loc="lower right")
