@@ -32,6 +32,20 @@ def pose_errors(result, truth) -> tuple[float, float, float]:
             math.remainder(result.alpha_rad - truth.alpha_rad, 2 * math.pi) * 1e6)
 
 
+def random_hologram_pose(u: np.ndarray, setup) -> tuple:
+    """(Pose, camera-noise seed) from 7 uniform draws ``u``: X, Y uniform over the encoded area
+    (100 sites from its edges), Z uniform in +-70 um, alpha uniform over the full circle, tilts
+    uniform in +-3 mrad."""
+    import math
+
+    from holopose.pattern import Pose
+    p, length = setup.pattern.period_um, setup.pattern.sites_per_axis
+    pose = Pose(x_um=(100 + u[0] * (length - 200)) * p, y_um=(100 + u[1] * (length - 200)) * p,
+                z_um=-70 + 140 * u[2], alpha_rad=math.pi * (2 * u[3] - 1),
+                beta_rad=0.003 * (2 * u[4] - 1), gamma_rad=0.003 * (2 * u[5] - 1))
+    return pose, int(u[6] * 2 ** 31)
+
+
 def read_rows(path: Path) -> list[dict[str, str]]:
     return list(csv.DictReader(line for line in path.open() if not line.startswith("#")))
 

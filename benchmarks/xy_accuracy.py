@@ -13,13 +13,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from pathlib import Path
 
 import numpy as np
 import torch
-from _records import error_summary, open_log, pose_errors, read_rows
+from _records import error_summary, open_log, pose_errors, random_hologram_pose, read_rows
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -34,13 +33,12 @@ def main(argv: list[str] | None = None) -> int:
 
     from holopose.optics import reconstruct
     from holopose.optics.setup import SetUp
-    from holopose.pattern import Pose, decode_pattern
+    from holopose.pattern import decode_pattern
     from holopose.simulate.hologram import simulate_hologram
     from holopose.simulate.views import render_view
 
     setup = SetUp.default()
-    p, bits, length = setup.pattern.period_um, setup.pattern.code_bits, \
-        setup.pattern.sites_per_axis
+    p, bits = setup.pattern.period_um, setup.pattern.code_bits
     rng = np.random.default_rng(args.seed)
     fields = ["k", "x_um", "y_um", "z_um", "alpha_rad", "beta_rad", "gamma_rad",
               "holo_decoded", "holo_err_x_nm", "holo_err_y_nm", "holo_err_alpha_urad",
@@ -49,10 +47,7 @@ def main(argv: list[str] | None = None) -> int:
                            "nm, urad")
     for k in tqdm(range(args.n), unit="holo"):
         u = rng.uniform(size=7)
-        pose = Pose(x_um=(100 + u[0] * (length - 200)) * p, y_um=(100 + u[1] * (length - 200)) * p,
-                    z_um=-70 + 140 * u[2], alpha_rad=math.pi * (2 * u[3] - 1),
-                    beta_rad=0.003 * (2 * u[4] - 1), gamma_rad=0.003 * (2 * u[5] - 1))
-        seed = int(u[6] * 2 ** 31)
+        pose, seed = random_hologram_pose(u, setup)
         if k < done:
             continue
         row = {"k": k, **{f: getattr(pose, f) for f in ("x_um", "y_um", "z_um", "alpha_rad",

@@ -27,7 +27,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=Path("runs/xy-stress.csv"))
     ap.add_argument("--calibrate", action="store_true")
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--summary-only", action="store_true", help="Summarise an existing CSV.")
     args = ap.parse_args(argv)
+    if args.summary_only:
+        print_tables(args.out)
+        return 0
     torch.set_num_threads(args.threads)
     from holopose.optics.setup import SetUp
     from holopose.pattern.decode import decode_pattern
@@ -70,6 +74,7 @@ def main(argv: list[str] | None = None) -> int:
         fh.flush()
     fh.close()
     print(json.dumps(summarise(args.out), indent=1))
+    print_tables(args.out)
     return 0
 
 
@@ -85,6 +90,31 @@ def summarise(path: Path) -> dict:
                                       for r in right],
                                      [float(r["err_alpha_urad"]) for r in right])}
     return out
+
+
+def print_tables(path: Path) -> None:
+    """The README's two Markdown tables: by kind, and by view size for the full-size kinds."""
+    def fmt(v: float | None) -> str:
+        return "-" if v is None else f"{v:.1f}"
+    s = summarise(path)
+    print("| kind | views | decoded | wrong | xy RMS (nm) | xy max (nm) | alpha RMS (urad) | "
+          "alpha max (urad) |\n| --- | --- | --- | --- | --- | --- | --- | --- |")
+    for kind, v in s.items():
+        if kind != "views":
+            print(f"| {kind} | {v['views']} | {v['decoded']} | {v['wrong']} | "
+                  f"{fmt(v['xy_rms_nm'])} | {fmt(v['xy_max_nm'])} | {fmt(v['alpha_rms_urad'])} | "
+                  f"{fmt(v['alpha_max_urad'])} |")
+    rows = read_rows(path)
+    print("\n| kind | view size | decoded | xy RMS (nm) | xy max (nm) | alpha RMS (urad) |\n"
+          "| --- | --- | --- | --- | --- | --- |")
+    for kind in ("clean", "field", "defocus"):
+        for size in ("640", "768", "1024"):
+            sel = [r for r in rows if r["kind"] == kind and r["size"] == size]
+            right = [r for r in sel if r["decoded"] == "1" and r["correct"] == "1"]
+            e = error_summary([[float(r["err_x_nm"]), float(r["err_y_nm"])] for r in right],
+                              [float(r["err_alpha_urad"]) for r in right])
+            print(f"| {kind} | {size} | {len(right)}/{len(sel)} | {fmt(e['xy_rms_nm'])} | "
+                  f"{fmt(e['xy_max_nm'])} | {fmt(e['alpha_rms_urad'])} |")
 
 
 if __name__ == "__main__":

@@ -170,6 +170,42 @@ def test_a_mostly_hidden_pattern_is_refused_or_right(frame):
         assert res.reason
 
 
+def test_noise_under_an_occluder_is_not_read_as_bits():
+    """A band occluder (filled with photon noise) leaving two strips of pattern: before the
+    visibility-run rule, noise rows passing the visibility test read as confident bits and this
+    view (seed 3, view 927 of the stress test) came back decoded 56 mm off."""
+    view = view_at(SETUP, 3, 927)
+    assert view.kind == "occluded"
+    res = decode_pattern(view.data, period_um=P, code_bits=N)
+    if res.decoded:
+        assert abs(res.x_um - view.truth.x_um) < 0.05 and abs(res.y_um - view.truth.y_um) < 0.05
+    bits = np.array(res.details["axes"][0]["bits"])
+    assert np.count_nonzero(bits[6:17]) == 0   # the coding lines under the band stay unknown
+
+
+def test_one_misread_bit_in_a_noisy_view_is_not_trusted():
+    """Seed 4, view 1814 of the stress test: 8 photons a pixel, one bit misread among scattered
+    confident bits; the wrong position matched all of them (margin 0.97 bit). The bit model's
+    probability of a wrong position refuses it; a clean view of the same size is still read."""
+    view = view_at(SETUP, 4, 1814)
+    assert view.kind == "noisy"
+    res = decode_pattern(view.data, period_um=P, code_bits=N)
+    assert not res.decoded and "not certain enough" in res.reason
+    clean = render_view(SETUP, view.truth, view.data.shape[0], rng=np.random.default_rng(0))
+    assert clean.truth == view.truth
+    ok = decode_pattern(clean.data, period_um=P, code_bits=N)
+    assert ok.decoded and abs(ok.x_um - view.truth.x_um) < 0.02
+    assert max(a["p_wrong"] for a in ok.details["axes"]) < 1e-6
+
+
+def test_visible_runs():
+    from holopose.pattern.decode import _in_runs
+    flags = np.array([1, 1, 0, 1, 1, 1, 1, 1, 0, 0, 1, 1], dtype=bool)
+    cand = np.array([1, 1, 1, 1, 1, 0, 1, 1, 1, 1, 1, 1], dtype=bool)   # row 5 is skipped
+    assert _in_runs(flags, cand, 4).tolist() == [0, 0, 0, 1, 1, 0, 1, 1, 0, 0, 0, 0]
+    assert _in_runs(flags, cand, 5).tolist() == [0] * 12
+
+
 def test_views_rebuild_one_by_one():
     views = list(random_views(SETUP, 4, seed=77, sizes=(640,), small_sizes=(256,)))
     again = view_at(SETUP, 77, 3, sizes=(640,), small_sizes=(256,))

@@ -82,7 +82,7 @@ def test_dots_read_as_rings_in_amplitude_and_stand_out_in_phase():
     i = j = 3 * 2000 + 2
     pose = hp.Pose(x_um=i * 9.0, y_um=j * 9.0)          # a dot at the centre pixel (64, 64)
     u = infocus_field(setup, pose)
-    amp, phase = u.abs(), u.angle()
+    amp = u.abs()
     r = torch.arange(128) - 64
     rr = torch.sqrt(r[:, None] ** 2 + r[None, :] ** 2).float()
     half = 4.5 / 2 / setup.pixel_um                     # dot half-width, px

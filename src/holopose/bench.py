@@ -156,9 +156,13 @@ def bench_z(models: list[str], *, repeats: int = 50, device: str = "cpu", onnx: 
 
 
 def bench_xy(*, size: int = 1024, repeats: int = 21, threads: int | None = None,
-             seed: int = 0) -> dict[str, Any]:
+             seed: int = 0, learned: str | None = None) -> dict[str, Any]:
     """Time of :func:`holopose.pattern.decode_pattern` on a (size x size) view of the default
     pattern: an intensity image (uint16, shot noise) and a complex in-focus field.
+
+    With ``learned`` (a learned-XY model name or path), also times, on the centre 768 x 768
+    window of a simulated hologram: the model's dot map + its decode, and the classical path
+    (demodulation, refocusing at the known Z, decode) on the same window.
 
     Returns median seconds per decode for each input, and the median time of one complex
     (size x size) FFT measured in the same process, with the ratios.
@@ -196,4 +200,30 @@ def bench_xy(*, size: int = 1024, repeats: int = 21, threads: int | None = None,
         results[f"{name}_ratio_to_fft2"] = med / fft_s
         results[f"{name}_error_nm"] = [(res.x_um - view.truth.x_um) * 1e3,
                                        (res.y_um - view.truth.y_um) * 1e3]
+    if learned is not None:
+        results.update(_bench_learned_xy(setup, learned, repeats))
     return results
+
+
+def _bench_learned_xy(setup: SetUp, learned: str, repeats: int) -> dict[str, Any]:
+    from holopose.models.xynet import load_xy_model
+    from holopose.optics import reconstruct
+    from holopose.pattern.decode import decode_pattern
+    from holopose.simulate.hologram import simulate_hologram
+    model = load_xy_model(learned)
+    pose = Pose(x_um=50_000.0, y_um=60_000.0, z_um=10.0, alpha_rad=0.3)
+    window = simulate_hologram(setup, pose, seed=1)[128:896, 128:896]
+    p, bits = setup.pattern.period_um, setup.pattern.code_bits
+
+    def classical():
+        field = reconstruct(window, setup, pose.z_um, carrier_cpp=setup.carrier_cpp)
+        return decode_pattern(field, period_um=p, code_bits=bits, pixel_um=setup.pixel_um)
+    out: dict[str, Any] = {"learned_model": learned}
+    for name, fn in (("learned_768", lambda: model.decode(window)),
+                     ("learned_map_768", lambda: model.predict_map(window)),
+                     ("classical_768", classical)):
+        for _ in range(2):
+            fn()
+        out[f"{name}_s"], _ = _median_time(fn, repeats, budget_s=60.0)
+    out["learned_decoded"] = bool(model.decode(window).decoded)
+    return out

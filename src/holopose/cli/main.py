@@ -343,21 +343,39 @@ def focus(file: str, method: str, crops: int | None, seed: int | None, z_range: 
 @click.option("--detect-carrier", is_flag=True, help="Detect the off-axis carrier on FILE "
               "instead of using the set-up's (the detected one absorbs the target's tilt, which "
               "then shifts the refocused image by Z tan(2 tilt)).")
+@click.option("--learned", default=None, metavar="MODEL", help="FILE is a hologram: read it "
+              "with a learned-XY model (e.g. xynet-1) instead of reconstructing it.")
 @click.option("--page", type=int, default=0, show_default=True)
 @_setup_opt
 @_json_opt
 @_friendly
 def decode(file: str, z_um: float | None, period_um: float | None, code_bits: int | None,
-           pixel_um: float | None, detect_carrier: bool, page: int, setup_path: str | None,
-           as_json: bool) -> None:
+           pixel_um: float | None, detect_carrier: bool, learned: str | None, page: int,
+           setup_path: str | None, as_json: bool) -> None:
     """Absolute X, Y and alpha of the megarena pattern in FILE.
 
-    FILE: a hologram (with --z-um), an in-focus image, or a complex field (.npz from
-    `holopose reconstruct`, or a complex .npy).
+    FILE: a hologram (with --z-um, or --learned MODEL), an in-focus image, or a complex field
+    (.npz from `holopose reconstruct`, or a complex .npy).
     """
     import time
     from holopose.io import read_image
     from holopose.pattern.decode import decode_pattern
+    if learned is not None:
+        if z_um is not None:
+            raise ValueError("--learned reads the raw hologram: drop --z-um")
+        from holopose.models.xynet import load_xy_model
+        model = load_xy_model(learned)
+        img = read_image(file, page=page)
+        t0 = time.perf_counter()
+        res = model.decode(img)
+        rec = res.to_dict()
+        rec.pop("details", None)
+        rec.update(time_ms=(time.perf_counter() - t0) * 1e3, model=learned)
+        text = (f"X = {res.x_um:.4f} um, Y = {res.y_um:.4f} um, alpha = {res.alpha_rad:.6f} rad "
+                f"({res.bits_read} bits, margin {res.margin:.1f}, {rec['time_ms']:.0f} ms, "
+                f"{learned})" if res.decoded else f"not decoded: {res.reason}")
+        _emit(as_json, rec, text)
+        return
     if Path(file).suffix.lower() == ".npz":   # a complex field from `holopose reconstruct`
         try:
             with np.load(file, allow_pickle=False) as npz:
@@ -433,6 +451,35 @@ def train(arch: str, train_data: str, val_data: str, out: str, recipe: str,
                       device=device, threads=threads, setup=setup.to_dict(), **params)
     weights = run_training(cfg, resume=not no_resume, progress=not as_json)
     _emit(as_json, {"model": str(weights), "out": out}, f"trained {arch}: {weights}")
+
+
+@cli.command("train-xy")
+@click.option("--out", required=True, type=click.Path(file_okay=False))
+@click.option("--holograms", type=int, default=1200, show_default=True,
+              help="Simulated 768 x 768 windows in the training bank.")
+@click.option("--steps", type=int, default=3000, show_default=True)
+@click.option("--batch-size", type=int, default=8, show_default=True)
+@click.option("--crop", type=int, default=384, show_default=True)
+@click.option("--lr", type=float, default=2e-3, show_default=True)
+@click.option("--z-range-um", "z_range", default="-70:70", show_default=True)
+@click.option("--seed", type=int, default=11, show_default=True)
+@click.option("--threads", type=int, default=0, help="torch threads (0: torch's default).")
+@click.option("--no-resume", is_flag=True, help="Start afresh even if a checkpoint exists.")
+@_setup_opt
+@_json_opt
+@_friendly
+def train_xy_cmd(out: str, holograms: int, steps: int, batch_size: int, crop: int, lr: float,
+                 z_range: str, seed: int, threads: int, no_resume: bool, setup_path: str | None,
+                 as_json: bool) -> None:
+    """Train a learned-XY model (hologram -> dot map; resumes from OUT/checkpoint.pt)."""
+    import torch
+    from holopose.models.xynet import XYTrainConfig, train_xy
+    if threads:
+        torch.set_num_threads(threads)
+    cfg = XYTrainConfig(out=out, holograms=holograms, steps=steps, batch=batch_size, crop=crop,
+                        lr=lr, z_range_um=_parse_range(z_range), seed=seed)
+    weights = train_xy(cfg, _load_setup(setup_path), progress=not as_json, resume=not no_resume)
+    _emit(as_json, {"model": str(weights), "out": out}, f"trained learned XY: {weights}")
 
 
 # -------------------------------------------------------------------------------- evaluate
@@ -529,17 +576,24 @@ def bench_z_cmd(models: str, repeats: int, device: str, no_onnx: bool, no_compil
 @click.option("--size", type=int, default=1024, show_default=True)
 @click.option("--repeats", type=int, default=21, show_default=True)
 @click.option("--threads", type=int, default=None, help="torch threads (default: torch's).")
+@click.option("--learned", default=None, metavar="MODEL",
+              help="Also time a learned-XY model (e.g. xynet-1) on a 768 x 768 hologram.")
 @_json_opt
 @_friendly
-def bench_xy_cmd(size: int, repeats: int, threads: int | None, as_json: bool) -> None:
+def bench_xy_cmd(size: int, repeats: int, threads: int | None, learned: str | None,
+                 as_json: bool) -> None:
     """XY/alpha decoding time per (SIZE x SIZE) image and field, against one complex FFT."""
     from holopose.bench import bench_xy
-    rec = bench_xy(size=size, repeats=repeats, threads=threads)
+    rec = bench_xy(size=size, repeats=repeats, threads=threads, learned=learned)
+    extra = "" if learned is None else (
+        f"\n768x768 hologram: learned {rec['learned_768_s'] * 1e3:.1f} ms (map "
+        f"{rec['learned_map_768_s'] * 1e3:.1f} ms), classical reconstruct + decode "
+        f"{rec['classical_768_s'] * 1e3:.1f} ms")
     _emit(as_json, rec, f"decode {size}x{size} ({rec['threads']} threads): image "
                         f"{rec['image_s'] * 1e3:.1f} ms ({rec['image_ratio_to_fft2']:.1f} x FFT2), "
                         f"field {rec['field_s'] * 1e3:.1f} ms ({rec['field_ratio_to_fft2']:.1f} x"
                         f" FFT2); one complex FFT2 {rec['fft2_s'] * 1e3:.2f} ms (medians of "
-                        f"{repeats})")
+                        f"{repeats})" + extra)
 
 
 def main() -> None:

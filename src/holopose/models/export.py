@@ -21,7 +21,7 @@ def export_onnx(model: str | os.PathLike[str], path: str | os.PathLike[str], *,
     .onnx as its metadata_props too).
     """
     try:
-        import onnx  # noqa: F401
+        import onnx
     except ImportError as exc:
         raise ImportError("ONNX export needs the 'onnx' extra: pip install 'holopose[onnx]'"
                           ) from exc
@@ -37,7 +37,6 @@ def export_onnx(model: str | os.PathLike[str], path: str | os.PathLike[str], *,
     with contextlib.redirect_stdout(io.StringIO()):  # the exporter prints progress
         torch.onnx.export(zmodel.net, (dummy,), str(tmp), input_names=["crops"],
                           output_names=["z_normalised"], dynamo=True, optimize=True)
-    import onnx
     proto = onnx.load(str(tmp))
     for key, value in (("arch", zmodel.arch), ("z_mid_um", str(zmodel.z_mid)),
                        ("z_half_um", str(zmodel.z_half))):

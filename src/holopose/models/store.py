@@ -13,7 +13,7 @@ from safetensors.torch import load_file, save_file
 
 from holopose.models.registry import ARCHITECTURES, ZModel
 
-__all__ = ["save_model", "load_model", "shipped_models", "git_commit"]
+__all__ = ["save_model", "load_model", "shipped_models", "git_commit", "read_state"]
 
 FORMAT = "holopose-z-model"
 
@@ -50,6 +50,14 @@ def save_model(model: ZModel, path: str | os.PathLike[str], **extra: Any) -> Pat
     os.replace(tmp_w, weights)
     os.replace(tmp_m, meta_path)
     return weights
+
+
+def read_state(weights: Path) -> dict:
+    """Tensors of a safetensors file (never unpickled); ValueError if it is not one."""
+    try:
+        return load_file(str(weights))
+    except (SafetensorError, OSError, ValueError) as exc:
+        raise ValueError(f"{weights} is not a readable safetensors file: {exc}") from exc
 
 
 def shipped_models() -> dict[str, Path]:
@@ -89,10 +97,7 @@ def load_model(name_or_path: str | os.PathLike[str], *, device: str | None = Non
     if meta.get("format") != FORMAT or meta.get("arch") not in ARCHITECTURES:
         raise ValueError(f"{meta_path} does not describe a holopose Z model (format "
                          f"{meta.get('format')!r}, arch {meta.get('arch')!r})")
-    try:
-        state = load_file(str(weights))
-    except (SafetensorError, OSError, ValueError) as exc:
-        raise ValueError(f"{weights} is not a readable safetensors file: {exc}") from exc
+    state = read_state(weights)
     model = ZModel(meta["arch"], tuple(meta["z_range_um"]), metadata=meta)
     expected = model.net.state_dict()
     if set(state) != set(expected) or any(state[k].shape != expected[k].shape for k in state):

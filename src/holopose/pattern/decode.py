@@ -179,7 +179,7 @@ def contrast_image(image_or_field: Any) -> tuple[torch.Tensor, dict[str, Any]]:
     if x.dtype == torch.bool:
         raise TypeError("image_or_field must be real or complex numbers, got bool")
     if x.is_complex():
-        finite = torch.isfinite(x.real) & torch.isfinite(x.imag)
+        finite = torch.isfinite(torch.view_as_real(x))
     elif x.is_floating_point():
         finite = torch.isfinite(x)
     else:
@@ -190,21 +190,31 @@ def contrast_image(image_or_field: Any) -> tuple[torch.Tensor, dict[str, Any]]:
     block = 32 if min(x.shape) >= 256 else 16
     if x.is_complex():
         info["kind"] = "complex"
-        u = x.to(torch.complex64)
-        mean = _block_mean(u, block)
-        scale = mean.abs()
-        if float(scale.max()) == 0.0:
+        # Real arithmetic throughout: complex64 division and reductions are several times
+        # slower on the CPU, and only the projection is needed.
+        parts = torch.view_as_real(x.to(torch.complex64)).permute(2, 0, 1).contiguous()
+        ur, ui = parts[0], parts[1]
+        mr, mi = _block_mean(ur, block), _block_mean(ui, block)
+        power = mr * mr + mi * mi
+        top = float(power.max())
+        if top == 0.0:
             raise ValueError("image_or_field is zero everywhere: nothing to decode")
-        n = u / torch.where(scale > 1e-12 * float(scale.max()), mean,
-                            torch.full_like(mean, float(scale.max())))
-        dev = n - n.mean()
-        sub = dev.flatten()[:: max(1, dev.numel() // 65536)]
-        cov = torch.tensor([[float((sub.real ** 2).mean()), float((sub.real * sub.imag).mean())],
-                            [float((sub.real * sub.imag).mean()), float((sub.imag ** 2).mean())]])
+        keep = power > 1e-24 * top
+        mr = torch.where(keep, mr, torch.full_like(mr, math.sqrt(top)))
+        mi = torch.where(keep, mi, torch.zeros_like(mi))
+        inv = 1.0 / (mr * mr + mi * mi)
+        nr = (ur * mr + ui * mi) * inv
+        ni = (ui * mr - ur * mi) * inv
+        nr = nr - nr.mean()
+        ni = ni - ni.mean()
+        step = max(1, nr.numel() // 65536)
+        sr, si = nr.flatten()[::step], ni.flatten()[::step]
+        cov = torch.tensor([[float((sr * sr).mean()), float((sr * si).mean())],
+                            [float((sr * si).mean()), float((si * si).mean())]])
         evals, evecs = torch.linalg.eigh(cov)
         cr, ci = float(evecs[0, 1]), float(evecs[1, 1])
         info["direction_rad"] = math.atan2(ci, cr)
-        out = cr * dev.real + ci * dev.imag
+        out = cr * nr + ci * ni
     else:
         info["kind"] = "real"
         # No envelope normalisation is needed: a slowly varying gain multiplies the lobes'
@@ -252,7 +262,8 @@ def measure_lattice(image: torch.Tensor, *, min_period_px: float = 4.0,
         min_strength: a lobe's peak must exceed this many times the median spectral magnitude of
             the band.
         refinements: refits of each lobe with the pass band re-centred on the last estimate.
-        diagonals: also fit the diagonal lobes g1 +- g2 and combine the four.
+        diagonals: also fit the combined lobes m g1 + n g2 (diagonals, second harmonics) and
+            combine them with the fundamentals.
     """
     h, w = image.shape
     win = _hann(h)[:, None] * _hann(w)[None, :]
@@ -324,21 +335,31 @@ def _wrap(p: float) -> float:
     return math.remainder(p, 2 * math.pi)
 
 
-def _with_diagonals(spec: torch.Tensor, h: int, w: int, lobe1: tuple, lobe2: tuple,
-                    band: float) -> tuple[tuple[float, float], tuple[float, float], float, float]:
-    """Refine the two fundamentals with the diagonal lobes g1 + g2 and g1 - g2.
+#: Combined lobes m g1 + n g2 fitted beside the fundamentals (see :func:`_with_diagonals`):
+#: the diagonals, the second harmonics and their neighbours. On intensity images (seed-2 views
+#: of benchmarks/xy_stress.py) the second harmonics halve the X/Y and alpha errors against the
+#: diagonals alone; on complex fields they change nothing measurable. Third harmonics did not
+#: help further.
+COMBINED_LOBES: tuple[tuple[int, int], ...] = ((1, 1), (1, -1), (2, 0), (0, 2), (2, 1), (2, -1),
+                                               (1, 2), (1, -2))
 
-    They carry the same lattice at sqrt(2) times the frequency (a longer lever for the angle)
-    and about 0.6 of the amplitude: a weighted least-squares over the four lobes. A diagonal
-    lobe's phase equals c1 +- c2 up to a constant 0 or pi (the sign of the dot's transfer at that
-    frequency, and the polarity), snapped; a diagonal whose phase does not then agree to 0.5 rad
-    is left out.
+
+def _with_diagonals(spec: torch.Tensor, h: int, w: int, lobe1: tuple, lobe2: tuple,
+                    band: float, combos: tuple[tuple[int, int], ...] | None = None
+                    ) -> tuple[tuple[float, float], tuple[float, float], float, float]:
+    """Refine the two fundamentals with the combined lobes m g1 + n g2 (``COMBINED_LOBES``).
+
+    They carry the same lattice at |m g1 + n g2| (a longer lever for the angle and the
+    position): a least-squares over all lobes, weighted by their baseband power. A combined
+    lobe's phase equals m c1 + n c2 up to a constant 0 or pi (the sign of the dot's transfer at
+    that frequency, and the polarity), snapped; a lobe whose phase does not then agree to
+    0.5 rad is left out, and so is one beyond the Nyquist limit.
     """
     (g1, c1, p1), (g2, c2, p2) = lobe1, lobe2
     g1a, g2a = np.array(g1), np.array(g2)
-    rows_g, rhs_g, rows_c, rhs_c, weights = [[1, 0], [0, 1]], [g1a, g2a], [[1, 0], [0, 1]],         [0.0, 0.0], [p1, p2]
-    for sign in (1, -1):
-        gd = g1a + sign * g2a
+    rows, rhs_g, rhs_c, weights = [[1, 0], [0, 1]], [g1a, g2a], [0.0, 0.0], [p1, p2]
+    for m, n in COMBINED_LOBES if combos is None else combos:
+        gd = m * g1a + n * g2a
         flip = -1 if gd[0] < 0 else 1        # the rfft half plane holds -gd then
         kc, kr = flip * gd[0] * w, flip * gd[1] * h
         if kc >= spec.shape[1] - 2 or abs(kr) >= h / 2 - 2:
@@ -346,18 +367,19 @@ def _with_diagonals(spec: torch.Tensor, h: int, w: int, lobe1: tuple, lobe2: tup
         fit = _fit_lobe(spec, h, w, kr, kc, band_cpp=band)
         g, phase, power = fit.g, fit.phase, fit.power
         g, phase = flip * np.array(g), flip * phase
-        r = _wrap(phase - c1 - sign * c2)
+        r = _wrap(phase - m * c1 - n * c2)
         r = _wrap(r - math.pi) if abs(r) > math.pi / 2 else r
         if abs(r) > 0.5:
             continue
-        rows_g.append([1, sign])
+        rows.append([m, n])
         rhs_g.append(g)
-        rows_c.append([1, sign])
         rhs_c.append(r)
         weights.append(power)
     if len(weights) == 2:
         return g1, g2, c1, c2
-    a = np.array(rows_g, dtype=float)
+    # Weights by baseband power: weighting by the fits' own sigmas was tried and did worse
+    # (seed-2 views: 1.3x the alpha error on fields).
+    a = np.array(rows, dtype=float)
     sw = np.sqrt(np.array(weights) / max(weights))[:, None]
     sol_g = np.linalg.lstsq(a * sw, np.array(rhs_g) * sw, rcond=None)[0]
     sol_c = np.linalg.lstsq(a * sw, np.array(rhs_c)[:, None] * sw, rcond=None)[0].ravel()
@@ -588,6 +610,31 @@ def _orient(t: np.ndarray, m_min: int, n_min: int) -> dict[str, Any]:
             "sm": best[1], "dm": best[2], "sn": best[3], "dn": best[4]}
 
 
+#: A coding line is read only on runs of at least this many consecutive visible rows (of the
+#: rows that carry the full line's dots): a visible part of the pattern is a connected region,
+#: while noise under an occluder passes the visibility test on scattered rows only.
+VISIBLE_RUN = 4
+
+
+def _in_runs(flags: np.ndarray, candidates: np.ndarray, run: int) -> np.ndarray:
+    """``flags`` kept only where they belong to ``run`` or more consecutive True values among
+    the ``candidates`` rows (the others are skipped, not breaks)."""
+    idx = np.flatnonzero(candidates)
+    f = flags[idx].astype(np.int8)
+    keep = np.zeros(len(f), dtype=bool)
+    start = None
+    for k, v in enumerate(np.append(f, 0)):
+        if v and start is None:
+            start = k
+        elif not v and start is not None:
+            if k - start >= run:
+                keep[start:k] = True
+            start = None
+    out = np.zeros_like(flags, dtype=bool)
+    out[idx[keep]] = True
+    return out
+
+
 def _axis_bits(t: np.ndarray, offset_line: int, offset_cross: int, shift: int, direction: int,
                shift_cross: int, direction_cross: int) -> tuple[np.ndarray, np.ndarray, int]:
     """Soft bits of the coding lines along one thumbnail axis (axis 1 of ``t``).
@@ -635,7 +682,8 @@ def _axis_bits(t: np.ndarray, offset_line: int, offset_cross: int, shift: int, d
                 ref_vis[idx[ok]] |= seen2[ok]
             vis = ((cross != 1) & np.isfinite(t[:, col]) & (t[:, fc] > visible_cut)
                    & ref_vis)
-            if int(vis.sum()) < 3:
+            vis = _in_runs(vis, cross != 1, VISIBLE_RUN)
+            if int(vis.sum()) < VISIBLE_RUN:
                 continue
             hi = float(np.median(t[vis, fc]))
             lo = hole_level
@@ -668,11 +716,63 @@ def _search(bits: np.ndarray, direction: int, code_bits: int) -> tuple[int, floa
     return q0, float(scores[best]), 0.5 * (float(scores[best]) - second)
 
 
+#: Outlier rate of the bit model of :func:`_p_wrong`: a floor, plus a share of the fraction of
+#: read bits whose soft value is below ``WEAK_BIT`` (the view's own measure of how noisy its
+#: bits are). Measured on seed-2 stress views (benchmarks/xy_stress.py): none of 19,648
+#: confident bits of clean, field, defocus and occluded views was wrong (95 % upper bound
+#: 1.5e-4); 18 of 5,278 of noisy views were (0.34 %), where 26 % of the read bits were weak.
+#: The floor is twice that bound, the share 3.8 times the noisy views' ratio.
+BIT_OUTLIER_FLOOR = 3e-4
+BIT_OUTLIER_PER_WEAK_BIT = 0.05
+WEAK_BIT = 0.8
+
+
+def _p_wrong(bits: np.ndarray, direction: int, code_bits: int, q0: int) -> float:
+    """Probability that the code position ``q0`` is wrong, given the soft bits.
+
+    Bit model, fitted to the view's own bits: a read bit b of code value c = +-1 is
+    N(c mu, sigma^2) with probability 1 - eps, and uniform on [-1, 1] otherwise (an outlier).
+    mu and sigma are the median and the scaled median absolute deviation of b c at ``q0``;
+    eps = ``BIT_OUTLIER_FLOOR`` + ``BIT_OUTLIER_PER_WEAK_BIT`` x (fraction of read bits with
+    |b| < ``WEAK_BIT``). With a uniform prior over the positions, the posterior of
+    ``q0`` against all the others gives the probability returned. A single outlier can then
+    move the likelihood by at most log((1 - eps) N(mu; mu, sigma) / (eps / 2)), so a position
+    that only one bit tells from another is doubted as much as the bits deserve: little in a
+    clean view, much in a noisy one.
+    """
+    code = code_stream(code_bits).astype(np.float64)
+    n = len(bits)
+    if n == 0 or n > len(code) or q0 < 0:
+        return 1.0
+    b = bits if direction == 1 else bits[::-1]
+    start = q0 if direction == 1 else q0 - n + 1
+    read = b != 0
+    if not read.any() or start < 0 or start + n > len(code):
+        return 1.0
+    c = code[start:start + n] * 2 - 1
+    r = (b * c)[read]
+    mu = max(float(np.median(r)), 0.05)
+    sigma = max(1.4826 * float(np.median(np.abs(r - np.median(r)))), 0.05)
+    weak = float(np.mean(np.abs(b[read]) < WEAK_BIT))
+    eps = BIT_OUTLIER_FLOOR + BIT_OUTLIER_PER_WEAK_BIT * weak
+
+    def loglik(value: float) -> np.ndarray:
+        gauss = np.exp(-0.5 * ((b - value) / sigma) ** 2) / (sigma * math.sqrt(2 * math.pi))
+        return np.log((1 - eps) * gauss + eps / 2)
+
+    d = np.where(read, loglik(mu) - loglik(-mu), 0.0)   # log-likelihood of c = 1 against -1
+    ll = np.correlate(code, d, mode="valid")            # + a constant, for each start
+    best = ll[start]
+    others = np.exp(np.delete(ll, start) - best).sum()
+    return float(others / (1.0 + others))
+
+
 def decode_pattern(image_or_field: Any, *, period_um: float, code_bits: int,
                    pixel_um: float | None = None, min_bits: int | None = None,
                    min_margin: float = 0.75, max_mismatches: int = 1,
                    min_cell_margin: float = 0.15, pixel_tolerance: float = 0.03,
-                   max_sigma_um: float = 0.02) -> PatternPose:
+                   max_sigma_um: float = 0.02, max_saturated: float | None = 0.05,
+                   max_p_wrong: float = 1e-3) -> PatternPose:
     """Absolute in-plane pose of the megarena pattern in an in-focus image or complex field.
 
     Args:
@@ -691,6 +791,11 @@ def decode_pattern(image_or_field: Any, *, period_um: float, code_bits: int,
         min_cell_margin: margin needed between the best and second-best residue-cell fits.
         max_sigma_um: largest 1-sigma uncertainty of the fine position (from the phase fits)
             accepted, um.
+        max_p_wrong: largest probability of a wrong code position accepted on each axis, from
+            a bit model fitted to the view's own soft bits with outliers (see ``_p_wrong``).
+        max_saturated: largest fraction of pixels at the image's maximum value accepted (a
+            clipped camera frame); None turns the check off (maps that reach their maximum by
+            design, such as the learned dot maps).
 
     The default thresholds were chosen on a calibration run of ``benchmarks/xy_stress.py``
     (seed 1, 700 views) and checked on a different seed; see the README.
@@ -721,7 +826,7 @@ def decode_pattern(image_or_field: Any, *, period_um: float, code_bits: int,
                            period_px=extra.pop("period", nan),
                            fine_um=extra.pop("fine", (nan, nan)), details=details)
 
-    if info.get("saturated", 0.0) > 0.05:
+    if max_saturated is not None and info.get("saturated", 0.0) > max_saturated:
         return refuse(f"saturated: {100 * info['saturated']:.1f} % of the pixels are at the "
                       "maximum value")
     min_view = 3 * (code_bits + 1)
@@ -785,7 +890,7 @@ def decode_pattern(image_or_field: Any, *, period_um: float, code_bits: int,
         mismatches = int(((np.abs(bits) >= 0.5) & (np.sign(bits) != expected)).sum())
         axes.append({"direction": dr, "bits": bits.round(3).tolist(), "bits_read": confident,
                      "margin": margin, "score": score, "index": i_c, "q0": q0,
-                     "mismatches": mismatches})
+                     "mismatches": mismatches, "p_wrong": _p_wrong(bits, dr, code_bits, q0)})
     details["axes"] = axes
     # Which lobe is pattern x (DESIGN: right-handed pair, 4 rotations).
     d1, d2 = axes[0]["direction"], axes[1]["direction"]
@@ -821,6 +926,12 @@ def decode_pattern(image_or_field: Any, *, period_um: float, code_bits: int,
     if margin < min_margin:
         return refuse(f"the best code position beats the second best by only {margin:.2f} "
                       f"bits (need {min_margin:g})", pixel=measured_pixel, period=period_px,
+                      bits=bits_read, margin=margin, fine=fine)
+    p_wrong = max(a["p_wrong"] for a in axes)
+    if p_wrong > max_p_wrong:
+        return refuse(f"the code position is not certain enough: probability {p_wrong:.1e} "
+                      f"that it is wrong, from the scatter of the bits read (allowed "
+                      f"{max_p_wrong:g})", pixel=measured_pixel, period=period_px,
                       bits=bits_read, margin=margin, fine=fine)
     i_x, i_y = axes[ax_x]["index"], axes[ax_y]["index"]
     if not (0 <= i_x < length and 0 <= i_y < length):

@@ -19,7 +19,7 @@ from holopose.optics.setup import PatternSpec
 from holopose.pattern.code import site_sequence, sites_per_axis
 from holopose.pattern.frame import Pose
 
-__all__ = ["render_dots", "render_reflectance", "dot_reflectance"]
+__all__ = ["render_dots", "render_reflectance", "dot_reflectance", "dot_coverage"]
 
 
 def dot_reflectance(pattern: PatternSpec, wavelength_um: float, reflection: bool = True
@@ -179,13 +179,14 @@ def _render_dots_analytic(pattern: PatternSpec, pose: Pose, shape: tuple[int, in
     return torch.fft.irfft2(spectrum.reshape(h, wr), s=(h, w)).float()
 
 
-def _render_dots_supersampled(pattern: PatternSpec, pose: Pose, shape: tuple[int, int],
-                              pixel_um: float, centre_px: tuple[float, float] | None,
-                              factor: int, band_cpp: float | None,
-                              device: torch.device | str | None) -> torch.Tensor:
-    """Point-sample D on a grid ``factor`` times finer, low-pass there, decimate exactly.
+def _point_samples(pattern: PatternSpec, pose: Pose, shape: tuple[int, int], pixel_um: float,
+                   centre_px: tuple[float, float] | None, factor: int,
+                   device: torch.device | str | None, *, centred: bool) -> torch.Tensor:
+    """D point-sampled on a grid ``factor`` times finer than ``shape``, float32 0/1.
 
-    The only error left is the aliasing of the fine grid, which falls as the factor grows.
+    ``centred=False`` starts the fine grid at each coarse pixel's centre (for exact FFT
+    decimation); ``centred=True`` spreads the fine samples symmetrically inside each coarse
+    pixel (for box averages about its centre).
     """
     if not isinstance(factor, int) or factor < 1:
         raise ValueError(f"supersample must be an integer >= 1, got {factor!r}")
@@ -196,8 +197,9 @@ def _render_dots_supersampled(pattern: PatternSpec, pose: Pose, shape: tuple[int
     s = torch.tensor(site_sequence(pattern.code_bits), device=device)
     length = len(s)
     fine = pixel_um / factor
-    xs = x0 + torch.arange(w * factor, dtype=torch.float64, device=device) * fine
-    ys = y0 + torch.arange(h * factor, dtype=torch.float64, device=device) * fine
+    offset = (1 - factor) / (2 * factor) * pixel_um if centred else 0.0
+    xs = x0 + offset + torch.arange(w * factor, dtype=torch.float64, device=device) * fine
+    ys = y0 + offset + torch.arange(h * factor, dtype=torch.float64, device=device) * fine
     fine_img = torch.empty(h * factor, w * factor, dtype=torch.float32, device=device)
     rows_per_chunk = max(1, 2 ** 22 // (w * factor))
     for r0 in range(0, h * factor, rows_per_chunk):
@@ -216,6 +218,20 @@ def _render_dots_supersampled(pattern: PatternSpec, pose: Pose, shape: tuple[int
         ic, jc = i.clamp(0, length - 1), j.clamp(0, length - 1)
         present = inside & (s[ic] == 1) & (s[jc] == 1) & ~((i % 3 == 0) & (j % 3 == 0))
         fine_img[r0:r1] = (in_dot & present).float()
+    return fine_img
+
+
+def _render_dots_supersampled(pattern: PatternSpec, pose: Pose, shape: tuple[int, int],
+                              pixel_um: float, centre_px: tuple[float, float] | None,
+                              factor: int, band_cpp: float | None,
+                              device: torch.device | str | None) -> torch.Tensor:
+    """Point-sample D on a grid ``factor`` times finer, low-pass there, decimate exactly.
+
+    The only error left is the aliasing of the fine grid, which falls as the factor grows.
+    """
+    h, w = shape
+    fine_img = _point_samples(pattern, pose, shape, pixel_um, centre_px, factor, device,
+                              centred=False)
     spec = torch.fft.fft2(fine_img)
     iy = torch.fft.fftfreq(h, d=1.0 / h, device=device).long() % (h * factor)
     ix = torch.fft.fftfreq(w, d=1.0 / w, device=device).long() % (w * factor)
@@ -225,6 +241,20 @@ def _render_dots_supersampled(pattern: PatternSpec, pose: Pose, shape: tuple[int
         fx = torch.fft.fftfreq(w, device=device).reshape(1, -1)
         spec = spec * ((fx ** 2 + fy ** 2) <= band_cpp ** 2)
     return (torch.fft.ifft2(spec).real / (factor * factor)).float()
+
+
+def dot_coverage(pattern: PatternSpec, pose: Pose, *, shape: tuple[int, int], pixel_um: float,
+                 centre_px: tuple[float, float] | None = None, supersample: int = 8,
+                 device: torch.device | str | None = None) -> torch.Tensor:
+    """The fraction of each pixel's square covered by dots, float32 (H, W) in [0, 1].
+
+    A box-filtered D (no ringing, unlike the band-limited :func:`render_dots`): the label map
+    of the learned XY model. ``centre_px`` (row, col) may be fractional.
+    """
+    h, w = shape
+    fine_img = _point_samples(pattern, pose, shape, pixel_um, centre_px, supersample, device,
+                              centred=True)
+    return fine_img.reshape(h, supersample, w, supersample).mean(dim=(1, 3))
 
 
 def render_reflectance(pattern: PatternSpec, pose: Pose, *, shape: tuple[int, int],
