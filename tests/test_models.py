@@ -214,3 +214,24 @@ def test_on_the_fly_simulated_training(tmp_path):
     b = src.sample(2, torch.Generator().manual_seed(3))
     assert torch.equal(a[0], b[0]) and a[0].shape == (2, 128, 128)
     assert float(a[1].min()) >= -10 and float(a[1].max()) <= 10
+
+
+def test_spectral_layer_complex_and_real_forms_agree(monkeypatch):
+    """The eager complex product and the real-arithmetic form kept for the ONNX export are the
+    same maths."""
+    import torch
+
+    from holopose.models.gedanken import SpectralHadamard
+    layer = SpectralHadamard(3, 8, 16)
+    x = torch.randn(2, 3, 16, 16)
+    fast = layer(x)
+    monkeypatch.setattr(torch.onnx, "is_in_onnx_export", lambda: True)
+    real = layer(x)
+    assert torch.allclose(fast, real, atol=1e-6)
+    # and both are irfft2(W * rfft2(x)) on the corner blocks
+    spec = torch.fft.rfft2(x, norm="ortho")
+    w = torch.view_as_complex(layer.weight)
+    out = torch.zeros_like(spec)
+    out[..., :8, :8] = spec[..., :8, :8] * w[0]
+    out[..., 8:, :8] = spec[..., 8:, :8] * w[1]
+    assert torch.allclose(fast, torch.fft.irfft2(out, s=(16, 16), norm="ortho"), atol=1e-6)
