@@ -13,7 +13,7 @@ __version__ = "0.1.0"
 __all__ = ["SetUp", "CameraModel", "PatternSpec", "Pose", "Field", "NoCarrierError",
            "demodulate", "detect_carrier", "propagate", "reconstruct", "simulate_hologram",
            "simulate_batch", "estimate_z", "load_model", "autofocus", "decode_pattern",
-           "load_xy_model", "PatternPose", "__version__"]
+           "load_xy_model", "measure_pose", "PatternPose", "__version__"]
 
 
 def __getattr__(name: str):  # lazy: keep `import holopose` light
@@ -26,6 +26,9 @@ def __getattr__(name: str):  # lazy: keep `import holopose` light
     if name == "load_model":
         from holopose.models import load_model
         return load_model
+    if name == "measure_pose":
+        from holopose.pose import measure_pose
+        return measure_pose
     if name == "load_xy_model":
         from holopose.models.xynet import load_xy_model
         return load_xy_model

@@ -1,0 +1,4 @@
+"""Pose layer: one frame -> the full pose (X, Y, Z, alpha) with quality flags and timings."""
+from holopose.pose.measure import MeasuredPose, measure_pose
+
+__all__ = ["MeasuredPose", "measure_pose"]

@@ -1,0 +1,144 @@
+"""`measure_pose`: Z, then reconstruction at Z, then the absolute X, Y, alpha.
+
+A learned Z model is trusted only inside what it was trained on: its Z range and its range of
+in-plane angles (the paper's recipe keeps |alpha| <= 0.07 rad, and the model is wrong by tens
+of um beyond it; README "Z against alpha"). The decoded alpha is checked against that range,
+modulo the square lattice's quarter turns, and outside it Z is measured again by the classical
+autofocus and the frame decoded anew.
+"""
+from __future__ import annotations
+
+import math
+import time
+import warnings
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+from holopose.focus import estimate_z
+from holopose.optics import reconstruct
+from holopose.optics.setup import SetUp
+from holopose.pattern.decode import PatternPose, decode_pattern
+
+__all__ = ["MeasuredPose", "measure_pose", "learned_alpha_range_rad"]
+
+
+@dataclass(frozen=True)
+class MeasuredPose:
+    """One frame's pose (DESIGN.md section 2) and how far to trust it.
+
+    Attributes:
+        x_um, y_um, alpha_rad: from the pattern (NaN unless ``decoded``).
+        z_um: the refocus distance used, um.
+        decoded: the absolute X, Y were read with enough bits and margins.
+        z_method: the Z estimator whose value was used ("classical" after a fallback).
+        z_fallback: why the learned Z was replaced ("" if it was not).
+        reason: why ``decoded`` is False ("" when decoded).
+        bits_read, margin: the decoder's confidences (see :class:`PatternPose`).
+        sigma_um: 1-sigma of (x, y) from the phase fits, um.
+        times_ms: wall time of each stage ("z", "reconstruct", "decode", "total"), ms.
+    """
+
+    x_um: float
+    y_um: float
+    z_um: float
+    alpha_rad: float
+    decoded: bool
+    z_method: str
+    z_fallback: str = ""
+    reason: str = ""
+    bits_read: int = 0
+    margin: float = 0.0
+    sigma_um: tuple[float, float] = (float("nan"), float("nan"))
+    times_ms: dict[str, float] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def learned_alpha_range_rad(model_metadata: dict[str, Any]) -> float:
+    """|alpha| bound of a Z model's training holograms, rad (the paper's 0.07 by default)."""
+    value = model_metadata.get("alpha_max_rad")
+    if value is None:
+        from holopose.simulate.dataset import preset
+        value = preset("paper-train").alpha_max_rad
+    return float(value)
+
+
+def _quarter_turn_distance(alpha: float) -> float:
+    """|alpha| folded onto the square lattice's symmetry: distance to the nearest k pi/2."""
+    return abs(math.remainder(alpha, math.pi / 2))
+
+
+def measure_pose(hologram: Any, setup: SetUp, *, z_method: str = "tinygedanken-1",
+                 z_range_um: tuple[float, float] | None = None) -> MeasuredPose:
+    """The pose of the pattern in one off-axis hologram (H, W), raw DN.
+
+    Args:
+        hologram: the camera frame.
+        setup: the set-up (carrier, pixel size, pattern).
+        z_method: a Z model name or path, or "classical".
+        z_range_um: the Z range to search (classical) or to check the model against.
+
+    Z comes from ``z_method``. A learned Z is replaced by the classical autofocus (over
+    ``z_range_um``, default the model's range) when it is extrapolated, or when the decoded alpha
+    lies outside the model's training angles; ``z_fallback`` says which. The frame is
+    reconstructed at Z with the set-up's carrier, so that the target's tilt does not shift the
+    image, and decoded.
+    """
+    if not isinstance(setup, SetUp):
+        raise TypeError(f"setup must be a holopose.SetUp, got {type(setup).__name__}")
+    t_start = time.perf_counter()
+    times: dict[str, float] = {}
+    p, bits = setup.pattern.period_um, setup.pattern.code_bits
+
+    def decode_at(z: float) -> PatternPose:
+        t0 = time.perf_counter()
+        field_at_z = reconstruct(hologram, setup, z, carrier_cpp=setup.carrier_cpp)
+        times["reconstruct"] = times.get("reconstruct", 0.0) + (time.perf_counter() - t0) * 1e3
+        t0 = time.perf_counter()
+        res = decode_pattern(field_at_z, period_um=p, code_bits=bits, pixel_um=setup.pixel_um)
+        times["decode"] = times.get("decode", 0.0) + (time.perf_counter() - t0) * 1e3
+        return res
+
+    def classical_z(search: tuple[float, float]) -> float:
+        t0 = time.perf_counter()
+        z = float(estimate_z(hologram, setup, method="classical", z_range_um=search))
+        times["z"] = times.get("z", 0.0) + (time.perf_counter() - t0) * 1e3
+        return z
+
+    fallback = ""
+    method = z_method
+    if z_method == "classical":
+        z = classical_z(z_range_um or (-250.0, 250.0))
+        res = decode_at(z)
+    else:
+        from holopose.focus.estimate import _model
+        model = _model(z_method)
+        t0 = time.perf_counter()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            est = estimate_z(hologram, setup, method=z_method, z_range_um=z_range_um)
+        times["z"] = (time.perf_counter() - t0) * 1e3
+        z = float(est)
+        search = z_range_um or tuple(model.z_range_um)
+        if est.extrapolated:
+            fallback = (f"{z_method} extrapolated (Z = {z:.1f} um outside "
+                        f"{est.z_range_um[0]:g}..{est.z_range_um[1]:g} um)")
+            res = None
+        else:
+            res = decode_at(z)
+            bound = learned_alpha_range_rad(model.metadata)
+            if res.decoded and _quarter_turn_distance(res.alpha_rad) > bound:
+                fallback = (f"alpha = {res.alpha_rad:.3f} rad lies outside {z_method}'s "
+                            f"training angles (|alpha| <= {bound:g} rad modulo pi/2)")
+            elif not res.decoded:
+                fallback = f"not decoded at the learned Z ({res.reason})"
+        if fallback:
+            method = "classical"
+            z = classical_z(search)
+            res = decode_at(z)
+    times["total"] = (time.perf_counter() - t_start) * 1e3
+    return MeasuredPose(x_um=res.x_um, y_um=res.y_um, z_um=z, alpha_rad=res.alpha_rad,
+                        decoded=res.decoded, z_method=method, z_fallback=fallback,
+                        reason=res.reason, bits_read=res.bits_read, margin=res.margin,
+                        sigma_um=res.sigma_um, times_ms=times)

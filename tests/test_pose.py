@@ -1,0 +1,56 @@
+"""measure_pose: one hologram -> X, Y, Z, alpha, with the learned Z checked against what the
+model was trained on."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import holopose as hp
+from holopose.pose import measure_pose
+
+SETUP = hp.SetUp.default()
+
+
+def _hologram(z_um: float, alpha: float, seed: int):
+    pose = hp.Pose(x_um=41_000.3, y_um=73_000.8, z_um=z_um, alpha_rad=alpha, beta_rad=0.001,
+                   gamma_rad=-0.0015)
+    return pose, hp.simulate_hologram(SETUP, pose, seed=seed)
+
+
+def test_small_angle_uses_the_learned_z():
+    pose, holo = _hologram(25.0, 0.03, seed=3)
+    res = measure_pose(holo, SETUP)
+    assert res.decoded, res.reason
+    assert res.z_method == "tinygedanken-1" and res.z_fallback == ""
+    assert abs(res.z_um - pose.z_um) < 10.0
+    # A Z error of a few um moves the image by dz tan(2 tilt): nanometres here.
+    assert abs(res.x_um - pose.x_um) < 0.05 and abs(res.y_um - pose.y_um) < 0.05
+    assert set(res.times_ms) == {"z", "reconstruct", "decode", "total"}
+
+
+def test_large_angle_falls_back_to_the_classical_z():
+    pose, holo = _hologram(-40.0, 0.6, seed=4)
+    res = measure_pose(holo, SETUP)
+    assert res.z_method == "classical" and res.z_fallback, res
+    assert res.decoded and abs(res.z_um - pose.z_um) < 0.2
+    assert abs(res.x_um - pose.x_um) < 0.01 and abs(res.y_um - pose.y_um) < 0.01
+    assert abs(math.remainder(res.alpha_rad - pose.alpha_rad, 2 * math.pi)) < 1e-4
+
+
+def test_no_pattern_no_pose():
+    """A hologram of the bare substrate beside the pattern: a carrier, but nothing to decode."""
+    small = SETUP.replace(shape=(512, 512))
+    holo = hp.simulate_hologram(small, hp.Pose(x_um=-3_000.0, y_um=-3_000.0, z_um=10.0), seed=1)
+    res = measure_pose(holo, small, z_method="classical", z_range_um=(-50.0, 50.0))
+    assert not res.decoded and res.reason and math.isnan(res.x_um)
+    # Noise with no fringes is not a hologram: a clear error, not a pose.
+    noise = np.random.default_rng(0).poisson(60.0, (512, 512)).astype(np.uint8)
+    with pytest.raises(hp.NoCarrierError):
+        measure_pose(noise, small, z_method="classical", z_range_um=(-50.0, 50.0))
+
+
+def test_bad_setup():
+    with pytest.raises(TypeError, match="SetUp"):
+        measure_pose(np.zeros((128, 128)), "default")
