@@ -46,6 +46,24 @@ def random_hologram_pose(u: np.ndarray, setup) -> tuple:
     return pose, int(u[6] * 2 ** 31)
 
 
+POSE_COLUMNS = ("x_um", "y_um", "z_um", "alpha_rad", "beta_rad", "gamma_rad")
+
+
+def random_hologram_cases(setup, n: int, seed: int, start: int = 0):
+    """(k, Pose, camera-noise seed) for k = start .. n - 1, from ``random_hologram_pose``; the
+    cases before ``start`` are drawn and skipped, so a resumed run sees the same poses."""
+    rng = np.random.default_rng(seed)
+    for k in range(n):
+        pose, cam_seed = random_hologram_pose(rng.uniform(size=7), setup)
+        if k >= start:
+            yield k, pose, cam_seed
+
+
+def pose_row(k: int, pose) -> dict:
+    """The leading CSV columns of a hologram case: its index and its pose."""
+    return {"k": k, **{f: getattr(pose, f) for f in POSE_COLUMNS}}
+
+
 def read_rows(path: Path) -> list[dict[str, str]]:
     return list(csv.DictReader(line for line in path.open() if not line.startswith("#")))
 

@@ -18,7 +18,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from _records import error_summary, open_log, pose_errors, random_hologram_pose, read_rows
+from _records import (POSE_COLUMNS, error_summary, open_log, pose_errors, pose_row,
+                      random_hologram_cases, read_rows)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -39,19 +40,13 @@ def main(argv: list[str] | None = None) -> int:
 
     setup = SetUp.default()
     p, bits = setup.pattern.period_um, setup.pattern.code_bits
-    rng = np.random.default_rng(args.seed)
-    fields = ["k", "x_um", "y_um", "z_um", "alpha_rad", "beta_rad", "gamma_rad",
-              "holo_decoded", "holo_err_x_nm", "holo_err_y_nm", "holo_err_alpha_urad",
+    fields = ["k", *POSE_COLUMNS, "holo_decoded", "holo_err_x_nm", "holo_err_y_nm", "holo_err_alpha_urad",
               "img_decoded", "img_err_x_nm", "img_err_y_nm", "img_err_alpha_urad"]
     fh, w, done = open_log(args.out, fields, f"xy_accuracy seed={args.seed} units: um, rad, "
                            "nm, urad")
-    for k in tqdm(range(args.n), unit="holo"):
-        u = rng.uniform(size=7)
-        pose, seed = random_hologram_pose(u, setup)
-        if k < done:
-            continue
-        row = {"k": k, **{f: getattr(pose, f) for f in ("x_um", "y_um", "z_um", "alpha_rad",
-                                                          "beta_rad", "gamma_rad")}}
+    for k, pose, seed in tqdm(random_hologram_cases(setup, args.n, args.seed, done),
+                              total=args.n - done, unit="holo"):
+        row = pose_row(k, pose)
         holo = simulate_hologram(setup, pose, seed=seed)
         field = reconstruct(holo, setup, pose.z_um, carrier_cpp=setup.carrier_cpp)
         view = render_view(setup, pose.replace(z_um=0.0), 1024, rng=np.random.default_rng(seed))

@@ -27,7 +27,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from _records import error_summary, open_log, pose_errors, random_hologram_pose, read_rows
+from _records import (POSE_COLUMNS, error_summary, open_log, pose_errors, pose_row,
+                      random_hologram_cases, read_rows)
 
 METHODS = ("classical_truez", "classical_af", "learned")
 
@@ -63,25 +64,20 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit(f"--seed {args.seed} is one of the model's training seeds")
     p, bits = setup.pattern.period_um, setup.pattern.code_bits
     window = (128, 128, 768, 768)
-    rng = np.random.default_rng(args.seed)
-    fields = ["k", "x_um", "y_um", "z_um", "alpha_rad", "beta_rad", "gamma_rad", "af_z_um"]
+    fields = ["k", *POSE_COLUMNS, "af_z_um"]
     for m in METHODS:
         fields += [f"{m}_decoded", f"{m}_reason", f"{m}_err_x_nm", f"{m}_err_y_nm",
                    f"{m}_err_alpha_urad", f"{m}_ms"]
     fields += ["thumb_cells", "thumb_wrong"]
     fh, w, done = open_log(args.out, fields, f"xy_learned model={args.model} seed={args.seed} "
                            "units: um, rad, nm, urad, ms")
-    for k in tqdm(range(args.n), unit="holo"):
-        u = rng.uniform(size=7)
-        pose, seed = random_hologram_pose(u, setup)
-        if k < done:
-            continue
+    for k, pose, seed in tqdm(random_hologram_cases(setup, args.n, args.seed, done),
+                              total=args.n - done, unit="holo"):
         holo = simulate_hologram(setup, pose, seed=seed)
         r0, c0, h, wd = window
         win = holo[r0:r0 + h, c0:c0 + wd]
         truth = truth_for_window(setup, pose, window)
-        row = {"k": k, **{f: getattr(pose, f) for f in ("x_um", "y_um", "z_um", "alpha_rad",
-                                                          "beta_rad", "gamma_rad")}}
+        row = pose_row(k, pose)
         results = {}
         for m in METHODS:
             t0 = time.perf_counter()

@@ -13,7 +13,8 @@ from safetensors.torch import load_file, save_file
 
 from holopose.models.registry import ARCHITECTURES, ZModel
 
-__all__ = ["save_model", "load_model", "shipped_models", "git_commit", "read_state"]
+__all__ = ["save_model", "load_model", "shipped_models", "git_commit", "read_state",
+           "model_paths", "write_model_files"]
 
 FORMAT = "holopose-z-model"
 
@@ -29,27 +30,35 @@ def git_commit() -> str | None:
         return None
 
 
-def _paths(path: str | os.PathLike[str]) -> tuple[Path, Path]:
+def model_paths(path: str | os.PathLike[str]) -> tuple[Path, Path]:
+    """(weights, metadata) paths of a model given by either file or their common stem."""
     p = Path(path)
     stem = p.with_suffix("") if p.suffix in (".safetensors", ".json") else p
     return stem.with_suffix(".safetensors"), stem.with_suffix(".json")
 
 
-def save_model(model: ZModel, path: str | os.PathLike[str], **extra: Any) -> Path:
-    """Write ``path.safetensors`` and ``path.json`` atomically. Returns the weights path."""
-    weights, meta_path = _paths(path)
+def write_model_files(net: Any, meta: dict[str, Any], path: str | os.PathLike[str],
+                      file_metadata: dict[str, str]) -> Path:
+    """Write a network's weights (``path.safetensors``, with ``file_metadata`` in its header)
+    and ``meta`` (``path.json``) atomically. Returns the weights path."""
+    weights, meta_path = model_paths(path)
     weights.parent.mkdir(parents=True, exist_ok=True)
-    state = {k: v.detach().cpu().contiguous() for k, v in model.net.state_dict().items()}
-    meta = {"format": FORMAT, "arch": model.arch, "z_range_um": list(model.z_range_um),
-            "input_size": model.input_size, "input_standardisation": "per-crop mean/std",
-            "output": "Z = z_mid + z_half * net(x)", **model.metadata, **extra}
+    state = {k: v.detach().cpu().contiguous() for k, v in net.state_dict().items()}
     tmp_w = weights.with_name("." + weights.name + ".part")
     tmp_m = meta_path.with_name("." + meta_path.name + ".part")
-    save_file(state, str(tmp_w), metadata={"format": FORMAT, "arch": model.arch})
+    save_file(state, str(tmp_w), metadata=file_metadata)
     tmp_m.write_text(json.dumps(meta, indent=2, default=str))
     os.replace(tmp_w, weights)
     os.replace(tmp_m, meta_path)
     return weights
+
+
+def save_model(model: ZModel, path: str | os.PathLike[str], **extra: Any) -> Path:
+    """Write ``path.safetensors`` and ``path.json`` atomically. Returns the weights path."""
+    meta = {"format": FORMAT, "arch": model.arch, "z_range_um": list(model.z_range_um),
+            "input_size": model.input_size, "input_standardisation": "per-crop mean/std",
+            "output": "Z = z_mid + z_half * net(x)", **model.metadata, **extra}
+    return write_model_files(model.net, meta, path, {"format": FORMAT, "arch": model.arch})
 
 
 def read_state(weights: Path) -> dict:
@@ -83,7 +92,7 @@ def load_model(name_or_path: str | os.PathLike[str], *, device: str | None = Non
     """
     shipped = shipped_models()
     key = str(name_or_path)
-    weights, meta_path = _paths(shipped[key] if key in shipped else name_or_path)
+    weights, meta_path = model_paths(shipped[key] if key in shipped else name_or_path)
     if not weights.exists():
         known = ", ".join(sorted(shipped)) or "none"
         raise FileNotFoundError(f"no model {key!r}: neither a shipped model ({known}) nor a "

@@ -33,10 +33,10 @@ from typing import Any
 import numpy as np
 import torch
 import torch.nn.functional as F
-from safetensors.torch import save_file
 from torch import nn
 
-from holopose.models.store import git_commit, read_state, shipped_models
+from holopose.models.store import (git_commit, model_paths, read_state, shipped_models,
+                                   write_model_files)
 from holopose.optics.setup import SetUp
 from holopose.pattern.decode import PatternPose, decode_pattern
 from holopose.pattern.frame import Pose, camera_to_pattern, pattern_to_camera
@@ -220,19 +220,8 @@ class XYModel:
 
 def save_xy_model(model: XYModel, path: str | os.PathLike[str]) -> Path:
     """Write ``path.safetensors`` and ``path.json`` atomically; returns the weights path."""
-    stem = Path(path).with_suffix("") if Path(path).suffix in (".safetensors", ".json") \
-        else Path(path)
-    weights, meta_path = stem.with_suffix(".safetensors"), stem.with_suffix(".json")
-    weights.parent.mkdir(parents=True, exist_ok=True)
-    state = {k: v.detach().cpu().contiguous() for k, v in model.net.state_dict().items()}
     meta = {**model.metadata, "format": FORMAT, "arch": "dotunet", "width": model.net.width}
-    tmp_w = weights.with_name("." + weights.name + ".part")
-    tmp_m = meta_path.with_name("." + meta_path.name + ".part")
-    save_file(state, str(tmp_w), metadata={"format": FORMAT})
-    tmp_m.write_text(json.dumps(meta, indent=2, default=str))
-    os.replace(tmp_w, weights)
-    os.replace(tmp_m, meta_path)
-    return weights
+    return write_model_files(model.net, meta, path, {"format": FORMAT})
 
 
 def load_xy_model(name_or_path: str | os.PathLike[str], *, device: str | None = None
@@ -244,9 +233,7 @@ def load_xy_model(name_or_path: str | os.PathLike[str], *, device: str | None = 
     """
     shipped = shipped_models()
     key = str(name_or_path)
-    p = Path(shipped[key]) if key in shipped else Path(name_or_path)
-    stem = p.with_suffix("") if p.suffix in (".safetensors", ".json") else p
-    weights, meta_path = stem.with_suffix(".safetensors"), stem.with_suffix(".json")
+    weights, meta_path = model_paths(shipped[key] if key in shipped else name_or_path)
     if not weights.exists():
         raise FileNotFoundError(f"no XY model {key!r}: neither shipped nor a file {weights}")
     try:

@@ -323,8 +323,8 @@ def measure_lattice(image: torch.Tensor, *, min_period_px: float = 4.0,
     if g1[0] * g2[1] - g1[1] * g2[0] < 0:
         g2, c2_ = (-g2[0], -g2[1]), -c2_
     if diagonals:
-        g1, g2, c1_, c2_ = _with_diagonals(spec, h, w, (g1, c1_, pow1), (g2, c2_, pow2),
-                                           math.hypot(*g1))
+        g1, g2, c1_, c2_ = _with_combined_lobes(spec, h, w, (g1, c1_, pow1), (g2, c2_, pow2),
+                                                math.hypot(*g1))
     # Uncertainties of the two fundamentals alone (conservative when diagonals are used).
     sigma_angle = tuple(ss / (2 * math.pi * math.hypot(*g)) for ss, g in ((ss1, g1), (ss2, g2)))
     return Lattice(True, (g1, g2), (_wrap(c1_), _wrap(c2_)), strengths, (rms1, rms2),
@@ -335,7 +335,7 @@ def _wrap(p: float) -> float:
     return math.remainder(p, 2 * math.pi)
 
 
-#: Combined lobes m g1 + n g2 fitted beside the fundamentals (see :func:`_with_diagonals`):
+#: Combined lobes m g1 + n g2 fitted beside the fundamentals (see :func:`_with_combined_lobes`):
 #: the diagonals, the second harmonics and their neighbours. On intensity images (seed-2 views
 #: of benchmarks/xy_stress.py) the second harmonics halve the X/Y and alpha errors against the
 #: diagonals alone; on complex fields they change nothing measurable. Third harmonics did not
@@ -344,9 +344,9 @@ COMBINED_LOBES: tuple[tuple[int, int], ...] = ((1, 1), (1, -1), (2, 0), (0, 2), 
                                                (1, 2), (1, -2))
 
 
-def _with_diagonals(spec: torch.Tensor, h: int, w: int, lobe1: tuple, lobe2: tuple,
-                    band: float, combos: tuple[tuple[int, int], ...] | None = None
-                    ) -> tuple[tuple[float, float], tuple[float, float], float, float]:
+def _with_combined_lobes(spec: torch.Tensor, h: int, w: int, lobe1: tuple, lobe2: tuple,
+                         band: float
+                         ) -> tuple[tuple[float, float], tuple[float, float], float, float]:
     """Refine the two fundamentals with the combined lobes m g1 + n g2 (``COMBINED_LOBES``).
 
     They carry the same lattice at |m g1 + n g2| (a longer lever for the angle and the
@@ -358,7 +358,7 @@ def _with_diagonals(spec: torch.Tensor, h: int, w: int, lobe1: tuple, lobe2: tup
     (g1, c1, p1), (g2, c2, p2) = lobe1, lobe2
     g1a, g2a = np.array(g1), np.array(g2)
     rows, rhs_g, rhs_c, weights = [[1, 0], [0, 1]], [g1a, g2a], [0.0, 0.0], [p1, p2]
-    for m, n in COMBINED_LOBES if combos is None else combos:
+    for m, n in COMBINED_LOBES:
         gd = m * g1a + n * g2a
         flip = -1 if gd[0] < 0 else 1        # the rfft half plane holds -gd then
         kc, kr = flip * gd[0] * w, flip * gd[1] * h
