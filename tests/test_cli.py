@@ -37,7 +37,8 @@ def run(runner, args):
 def test_help_from_the_installed_entry_point():
     exe = shutil.which("holopose") or str(Path(sys.executable).with_name("holopose"))
     out = subprocess.run([exe, "--help"], capture_output=True, text=True, check=True)
-    for cmd in ("info", "reconstruct", "simulate", "merge", "demo", "bench"):
+    for cmd in ("info", "reconstruct", "simulate", "merge", "demo", "bench", "pose", "track",
+                "report"):
         assert cmd in out.stdout
 
 
@@ -129,12 +130,24 @@ def test_bad_files_give_clear_errors(runner, tmp_path, small_toml):
     assert res.exit_code == 1 and "SetUp.na" in res.output
 
 
-def test_demo_first_version(runner, tmp_path):
-    res = run(runner, ["demo", "--out", str(tmp_path / "demo"), "--frames", "2", "--json"])
+def test_demo_tracks_and_reports(runner, tmp_path):
+    res = run(runner, ["demo", "--out", str(tmp_path / "demo"), "--frames", "6", "--json"])
     assert res.exit_code == 0, res.output
-    rec = json.loads(res.output)
-    assert rec["refocus_correlation_min"] > 0.98
-    for name in ("holograms.tif", "truth.csv", "refocused.png", "trajectory.png",
-                 "summary.json"):
-        assert (tmp_path / "demo" / name).exists()
-    assert read_image(tmp_path / "demo" / "holograms.tif").shape == (1024, 1024)
+    rec = json.loads(res.output.strip().splitlines()[-1])
+    assert rec["errors"]["n_decoded"] == 6 and rec["errors"]["n_outliers"] == 0
+    for name in ("poses.csv", "truth.csv", "report.html", "axes.png", "errors.png",
+                 "trajectory_3d.png", "hologram.png", "summary.json", "hologram-0000.tif"):
+        assert (tmp_path / "demo" / name).exists(), name
+    from holopose.report import compare_to_truth
+    stats = compare_to_truth(tmp_path / "demo" / "poses.csv", tmp_path / "demo" / "truth.csv")
+    axes = stats["axes"]
+    assert axes["x"]["max_abs"] < 50 and axes["y"]["max_abs"] < 50   # nm
+    assert axes["z"]["mae"] < 0.3                                     # um
+    assert read_image(tmp_path / "demo" / "hologram-0000.tif").shape == (1024, 1024)
+    html = (tmp_path / "demo" / "report.html").read_text()
+    assert "data:image/png;base64" in html
+    res = run(runner, ["report", str(tmp_path / "demo" / "poses.csv"), "--out",
+                       str(tmp_path / "rep"), "--truth", str(tmp_path / "demo" / "truth.csv"),
+                       "--json"])
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "rep" / "report.html").exists()

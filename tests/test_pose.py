@@ -21,7 +21,7 @@ def _hologram(z_um: float, alpha: float, seed: int):
 
 def test_small_angle_uses_the_learned_z():
     pose, holo = _hologram(25.0, 0.03, seed=3)
-    res = measure_pose(holo, SETUP)
+    res = measure_pose(holo, SETUP, z_method="tinygedanken-1")
     assert res.decoded, res.reason
     assert res.z_method == "tinygedanken-1" and res.z_fallback == ""
     assert abs(res.z_um - pose.z_um) < 10.0
@@ -32,9 +32,21 @@ def test_small_angle_uses_the_learned_z():
 
 def test_large_angle_falls_back_to_the_classical_z():
     pose, holo = _hologram(-40.0, 0.6, seed=4)
-    res = measure_pose(holo, SETUP)
+    res = measure_pose(holo, SETUP, z_method="tinygedanken-1")
     assert res.z_method == "classical" and res.z_fallback, res
     assert res.decoded and abs(res.z_um - pose.z_um) < 0.2
+    assert abs(res.x_um - pose.x_um) < 0.01 and abs(res.y_um - pose.y_um) < 0.01
+    assert abs(math.remainder(res.alpha_rad - pose.alpha_rad, 2 * math.pi)) < 1e-4
+
+
+def test_talbot_z_at_any_angle():
+    """The default: Z from the lattice lobes' Talbot phases, right at an angle where the learned
+    Z is tens of um off, and the code read on the reduced reconstruction."""
+    pose, holo = _hologram(-40.0, 0.6, seed=4)
+    res = measure_pose(holo, SETUP)
+    assert res.z_method == "talbot" and res.z_fallback == ""
+    assert res.decoded, res.reason
+    assert abs(res.z_um - pose.z_um) < 0.2 and 0 < res.sigma_z_um < 0.2
     assert abs(res.x_um - pose.x_um) < 0.01 and abs(res.y_um - pose.y_um) < 0.01
     assert abs(math.remainder(res.alpha_rad - pose.alpha_rad, 2 * math.pi)) < 1e-4
 
@@ -45,6 +57,8 @@ def test_no_pattern_no_pose():
     holo = hp.simulate_hologram(small, hp.Pose(x_um=-3_000.0, y_um=-3_000.0, z_um=10.0), seed=1)
     res = measure_pose(holo, small, z_method="classical", z_range_um=(-50.0, 50.0))
     assert not res.decoded and res.reason and math.isnan(res.x_um)
+    res = measure_pose(holo, small)
+    assert not res.decoded and "lattice" in res.reason and math.isnan(res.x_um)
     # Noise with no fringes is not a hologram: a clear error, not a pose.
     noise = np.random.default_rng(0).poisson(60.0, (512, 512)).astype(np.uint8)
     with pytest.raises(hp.NoCarrierError):

@@ -12,7 +12,7 @@ from holopose.optics.setup import SetUp
 from holopose.pattern.frame import Pose
 from holopose.simulate.hologram import simulate_batch
 
-__all__ = ["bench_simulate", "bench_z", "bench_xy"]
+__all__ = ["bench_simulate", "bench_z", "bench_xy", "bench_pipeline"]
 
 
 def _median_time(fn, repeats: int, budget_s: float | None = None
@@ -227,3 +227,78 @@ def _bench_learned_xy(setup: SetUp, learned: str, repeats: int) -> dict[str, Any
         out[f"{name}_s"], _ = _median_time(fn, repeats, budget_s=60.0)
     out["learned_decoded"] = bool(model.decode(window).decoded)
     return out
+
+
+def bench_pipeline(*, frames: int = 60, path_frames: int = 200, repeats: int = 3,
+                   threads: int | None = None, seed: int = 0, reread_every: int = 25,
+                   setup: SetUp | None = None, progress: bool = True) -> dict[str, Any]:
+    """Per-frame cost of tracking and of a full absolute measurement, against one FFT.
+
+    ``frames`` frames of the demo's Lissajous path (sampled as a ``path_frames``-frame run, so
+    the motion per frame is the demo's) are rendered first (not timed). Then:
+
+    - the tracker runs over them ``repeats`` times (a fresh tracker each pass); the cost per
+      frame is the total tracker time over the frames (code re-readings and acquisitions
+      included), and the median per mode;
+    - :class:`holopose.pose.spectral.AbsoluteMeter` measures every frame from scratch (the
+      Talbot Z, the reduced reconstruction, the code): median time per frame;
+    - one complex (H x W) FFT is timed in the same process, for the ratios.
+
+    Errors against the rendered poses are returned with the times (max |X|, |Y| error in nm,
+    Z MAE in um), since a speed that loses the accuracy is not the same pipeline.
+    """
+    import numpy as np
+    from tqdm.auto import tqdm
+
+    from holopose.demo import lissajous_poses
+    from holopose.pose.spectral import AbsoluteMeter
+    from holopose.track.tracker import Tracker
+    if threads:
+        torch.set_num_threads(threads)
+    setup = setup or SetUp.default()
+    poses = lissajous_poses(path_frames)[:frames]
+    holos = [simulate_batch(setup, [p], seed=seed + k)[0].numpy().astype(np.uint8)
+             for k, p in enumerate(tqdm(poses, desc="render", disable=not progress))]
+    h, w = setup.shape
+    x = torch.randn(h, w, dtype=torch.complex64)
+    for _ in range(3):
+        torch.fft.fft2(x)
+    fft_s, _ = _median_time(lambda: torch.fft.fft2(x), 51)
+
+    per_frame, modes, errors = [], {}, []
+    for rep in range(repeats):
+        tracker = Tracker(setup, reread_every=reread_every)
+        tracker.update(holos[0], index=0)          # grids built outside the timing
+        tracker.reset()
+        t0 = time.perf_counter()
+        results = [tracker.update(holo, index=k) for k, holo in enumerate(holos)]
+        per_frame.append((time.perf_counter() - t0) / len(holos))
+        for r in results:
+            modes.setdefault(r.mode, []).append(r.time_ms)
+        if rep == 0:
+            errors = [((r.x_um - p.x_um) * 1e3, (r.y_um - p.y_um) * 1e3, r.z_um - p.z_um)
+                      for r, p in zip(results, poses)]
+    meter = AbsoluteMeter(setup)
+    meter.measure(holos[0])
+    absolute = []
+    for holo in holos:
+        t0 = time.perf_counter()
+        meter.measure(holo)
+        absolute.append(time.perf_counter() - t0)
+    err = np.array(errors, dtype=np.float64)
+    frame_s = statistics.median(per_frame)
+    abs_s = statistics.median(absolute)
+    return {
+        "frames": frames, "path_frames": path_frames, "repeats": repeats,
+        "threads": torch.get_num_threads(), "cpu": platform.processor() or platform.machine(),
+        "shape": [h, w], "fft2_s": fft_s,
+        "tracking_s_per_frame": frame_s, "tracking_ratio_to_fft2": frame_s / fft_s,
+        "tracking_fps": 1.0 / frame_s,
+        "mode_median_ms": {k: statistics.median(v) for k, v in modes.items()},
+        "mode_counts_per_pass": {k: len(v) // repeats for k, v in modes.items()},
+        "absolute_s_per_frame": abs_s, "absolute_ratio_to_fft2": abs_s / fft_s,
+        "absolute_fps": 1.0 / abs_s,
+        "max_xy_error_nm": float(np.nanmax(np.abs(err[:, :2]))),
+        "z_mae_um": float(np.nanmean(np.abs(err[:, 2]))),
+        "decoded": int(np.isfinite(err[:, 0]).sum()),
+    }

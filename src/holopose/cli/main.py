@@ -1,5 +1,5 @@
-"""`holopose` command line: info, reconstruct, simulate, merge, focus, decode, train, evaluate,
-export, demo, bench."""
+"""`holopose` command line: info, reconstruct, simulate, merge, focus, decode, pose, track,
+report, train, evaluate, export, demo, bench."""
 from __future__ import annotations
 
 import functools
@@ -23,9 +23,20 @@ def _load_setup(path: str | None, shape: tuple[int, int] | None = None):
     return setup
 
 
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, (np.generic,)):
+        return value.item()
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return str(value)
+
+
 def _emit(as_json: bool, record: dict[str, Any], text: str) -> None:
     if as_json:
-        click.echo(json.dumps(record, indent=None, default=float))
+        click.echo(json.dumps(record, indent=None, default=_json_default))
     else:
         click.echo(text)
 
@@ -518,18 +529,172 @@ def export(model: str, onnx_path: str, batch: int, as_json: bool) -> None:
     _emit(as_json, {"onnx": str(path)}, f"wrote {path}")
 
 
+# ------------------------------------------------------------------------------------ pose
+@cli.command()
+@click.argument("file", type=click.Path(dir_okay=False))
+@click.option("--z-method", default="talbot", show_default=True,
+              help="talbot (lattice lobes), a Z model (tinygedanken-1), or classical.")
+@click.option("--z-range-um", "z_range", default=None, help="A:B, um (see measure_pose).")
+@click.option("--page", type=int, default=0, show_default=True)
+@_setup_opt
+@_json_opt
+@_friendly
+def pose(file: str, z_method: str, z_range: str | None, page: int, setup_path: str | None,
+         as_json: bool) -> None:
+    """The pose (X, Y, Z, alpha) of the pattern in one hologram FILE."""
+    from holopose.io import read_image
+    from holopose.pose import measure_pose
+    img = read_image(file, page=page)
+    setup = _load_setup(setup_path, img.shape[-2:])
+    rng = _parse_range(z_range) if z_range else None
+    res = measure_pose(img, setup, z_method=z_method, z_range_um=rng)
+    rec = res.to_dict()
+    text = (f"X = {res.x_um:.4f} um, Y = {res.y_um:.4f} um, Z = {res.z_um:.3f} um, alpha = "
+            f"{res.alpha_rad:.6f} rad ({res.z_method} Z, {res.bits_read} bits, "
+            f"{res.times_ms['total']:.0f} ms)" if res.decoded else
+            f"not decoded: {res.reason} (Z = {res.z_um:.3f} um, {res.z_method})")
+    _emit(as_json, rec, text)
+
+
+# ----------------------------------------------------------------------------------- track
+@cli.command()
+@click.argument("source")
+@click.option("--out", type=click.Path(dir_okay=False), required=True,
+              help="Pose file: .csv, or .jsonl for JSON lines.")
+@click.option("--serve", default=None, metavar="tcp://HOST:PORT",
+              help="Also stream the poses live: JSON lines over TCP (tcp://127.0.0.1:PORT), or "
+                   "ZeroMQ PUB with zmq+tcp://HOST:PORT.")
+@click.option("--reread-every", type=int, default=25, show_default=True,
+              help="Frames between two code readings while tracking (0: only on doubt).")
+@click.option("--max-frames", type=int, default=None)
+@click.option("--z-prior-um", type=float, default=None,
+              help="Z of the first frame to within +-30 um, if it may lie beyond the Talbot range.")
+@click.option("--fps", type=float, default=None,
+              help="Frame rate for the timestamps of files without any.")
+@click.option("--wait-clients", type=int, default=0, show_default=True,
+              help="With --serve: wait (up to 30 s) for this many clients before starting.")
+@click.option("--overwrite", is_flag=True)
+@_setup_opt
+@_json_opt
+@_friendly
+def track(source: str, out: str, serve: str | None, reread_every: int, max_frames: int | None,
+          z_prior_um: float | None, fps: float | None, wait_clients: int, overwrite: bool,
+          setup_path: str | None, as_json: bool) -> None:
+    """Track the pattern through SOURCE and write one pose per frame.
+
+    SOURCE: a multi-page TIFF, a folder of images, a .npy stack (N, H, W), a video (.mp4,
+    .avi, ...), sim:lissajous?frames=N&seed=S (a simulated live stream), or camera:CTI_FILE
+    (GenICam through harvesters).
+    """
+    from holopose.track import CsvSink, JsonLinesSink, Tracker, open_source, run_tracking
+    out_path = Path(out)
+    if out_path.exists() and not overwrite:
+        raise FileExistsError(f"{out} exists; pass --overwrite to replace it")
+    setup = _load_setup(setup_path)
+    kw = {"fps": fps} if fps is not None and not source.startswith(("sim:", "camera:")) else {}
+    src = open_source(source, setup=setup, **kw)
+    first = None
+    frames = iter(src)
+    # The set-up's shape follows the stream's frames (a cropped camera, a 768 x 768 stack).
+    for frame in frames:
+        first = frame
+        break
+    if first is None:
+        raise ValueError(f"{source} holds no frames")
+    if first.image is not None and tuple(first.image.shape) != setup.shape:
+        setup = setup.replace(shape=tuple(int(s) for s in first.image.shape))
+
+    def all_frames():
+        yield first
+        yield from frames
+
+    tracker = Tracker(setup, reread_every=reread_every, z_prior_um=z_prior_um)
+    publishers = []
+    if serve:
+        publishers.append(_publisher(serve, wait_clients, as_json))
+    sink = JsonLinesSink(out_path) if out_path.suffix.lower() in (".jsonl", ".ndjson") \
+        else CsvSink(out_path)
+    try:
+        total = len(src) if hasattr(src, "__len__") else None
+        summary = run_tracking(all_frames(), tracker, sinks=[sink], publishers=publishers,
+                               max_frames=max_frames, progress=not as_json, total=total)
+    finally:
+        sink.close()
+        for pub in publishers:
+            summary_stats = pub.stats()
+            pub.close()
+    summary["out"] = str(out_path)
+    if serve:
+        summary["stream"] = summary_stats
+    modes = ", ".join(f"{k} {v}" for k, v in summary["counts"].items() if v)
+    _emit(as_json, summary, f"{summary['frames']} frames -> {out_path} ({modes}); tracker "
+                            f"{summary['tracker_fps']:.0f} frames/s, median "
+                            f"{summary['time_ms_median_all']:.1f} ms per frame")
+
+
+def _publisher(spec: str, wait_clients: int, quiet: bool):
+    from holopose.track import PoseServer, ZmqPublisher
+    if spec.startswith("zmq+tcp://"):
+        return ZmqPublisher(spec[len("zmq+"):])
+    if not spec.startswith("tcp://"):
+        raise ValueError(f"--serve takes tcp://HOST:PORT or zmq+tcp://HOST:PORT, got {spec!r}")
+    host, _, port = spec[len("tcp://"):].rpartition(":")
+    if not host or not port.isdigit():
+        raise ValueError(f"--serve takes tcp://HOST:PORT, got {spec!r}")
+    server = PoseServer(host=host, port=int(port)).start()
+    if not quiet:
+        click.echo(f"streaming poses on tcp://{server.address[0]}:{server.address[1]}", err=True)
+    if wait_clients:
+        server.wait_for_clients(wait_clients, timeout_s=30.0)
+    return server
+
+
+# ----------------------------------------------------------------------------------- report
+@cli.command()
+@click.argument("poses", type=click.Path(dir_okay=False))
+@click.option("--out", type=click.Path(file_okay=False), required=True)
+@click.option("--truth", type=click.Path(dir_okay=False), default=None,
+              help="truth.csv of a simulated run (same frames).")
+@click.option("--hologram", type=click.Path(dir_okay=False), default=None,
+              help="One hologram of the run, shown beside its reconstruction and decoding.")
+@click.option("--frame", "frame_row", type=int, default=None,
+              help="Row of POSES whose Z reconstructs --hologram (default: the first decoded).")
+@click.option("--title", default="holopose run", show_default=True)
+@_setup_opt
+@_json_opt
+@_friendly
+def report(poses: str, out: str, truth: str | None, hologram: str | None, frame_row: int | None,
+           title: str, setup_path: str | None, as_json: bool) -> None:
+    """Figures and a self-contained report.html from POSES (a pose CSV)."""
+    from holopose.report import make_report
+    img, setup = None, None
+    if hologram is not None:
+        from holopose.io import read_image
+        img = read_image(hologram)
+        setup = _load_setup(setup_path, img.shape[-2:])
+    rec = make_report(poses, out, truth_csv=truth, title=title, hologram=img, setup=setup,
+                      pose_index=frame_row)
+    rec = {"summary": rec["summary"], "paths": {k: str(v) for k, v in rec["paths"].items()}}
+    _emit(as_json, rec, rec["summary"] + f"\nwrote {Path(out) / 'report.html'}")
+
+
 # ------------------------------------------------------------------------------------ demo
 @cli.command()
 @click.option("--out", type=click.Path(file_okay=False), default="demo-out", show_default=True)
-@click.option("--frames", type=int, default=8, show_default=True)
+@click.option("--frames", type=int, default=200, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--reread-every", type=int, default=25, show_default=True)
+@_setup_opt
 @_json_opt
 @_friendly
-def demo(out: str, frames: int, seed: int, as_json: bool) -> None:
-    """First demo: simulate a short trajectory, refocus each frame, write PNGs and a CSV."""
+def demo(out: str, frames: int, seed: int, reread_every: int, setup_path: str | None,
+         as_json: bool) -> None:
+    """Render a 3D Lissajous trajectory as a hologram stream, track it, report against truth."""
     from holopose.demo import run_demo
-    rec = run_demo(out, frames=frames, seed=seed, progress=not as_json)
-    _emit(as_json, rec, rec["summary"])
+    rec = run_demo(out, frames=frames, seed=seed, setup=_load_setup(setup_path),
+                   reread_every=reread_every, progress=not as_json)
+    _emit(as_json, {k: v for k, v in rec.items() if k != "run"} | {"run": rec["run"]},
+          rec["summary"])
 
 
 # ----------------------------------------------------------------------------------- bench
@@ -594,6 +759,33 @@ def bench_xy_cmd(size: int, repeats: int, threads: int | None, learned: str | No
                         f"field {rec['field_s'] * 1e3:.1f} ms ({rec['field_ratio_to_fft2']:.1f} x"
                         f" FFT2); one complex FFT2 {rec['fft2_s'] * 1e3:.2f} ms (medians of "
                         f"{repeats})" + extra)
+
+
+@bench.command("pipeline")
+@click.option("--frames", type=int, default=60, show_default=True)
+@click.option("--repeats", type=int, default=3, show_default=True)
+@click.option("--threads", type=int, default=None, help="torch threads (default: torch's).")
+@click.option("--reread-every", type=int, default=25, show_default=True)
+@_json_opt
+@_friendly
+def bench_pipeline_cmd(frames: int, repeats: int, threads: int | None, reread_every: int,
+                       as_json: bool) -> None:
+    """Tracking and full absolute measurement: time per 1024 x 1024 frame against one FFT."""
+    from holopose.bench import bench_pipeline
+    rec = bench_pipeline(frames=frames, repeats=repeats, threads=threads,
+                         reread_every=reread_every, progress=not as_json)
+    modes = ", ".join(f"{k} {v:.1f} ms (x{rec['mode_counts_per_pass'][k]})"
+                      for k, v in rec["mode_median_ms"].items())
+    _emit(as_json, rec, f"tracking {rec['shape'][0]}x{rec['shape'][1]} ({rec['threads']} threads):"
+                        f" {rec['tracking_s_per_frame'] * 1e3:.2f} ms per frame = "
+                        f"{rec['tracking_ratio_to_fft2']:.2f} x one complex FFT2 "
+                        f"({rec['fft2_s'] * 1e3:.2f} ms), {rec['tracking_fps']:.0f} frames/s; "
+                        f"by mode: {modes}\nfull absolute measurement: "
+                        f"{rec['absolute_s_per_frame'] * 1e3:.1f} ms = "
+                        f"{rec['absolute_ratio_to_fft2']:.1f} x FFT2, "
+                        f"{rec['absolute_fps']:.0f} frames/s\naccuracy over the {rec['frames']} "
+                        f"frames: {rec['decoded']} decoded, max |X|,|Y| error "
+                        f"{rec['max_xy_error_nm']:.1f} nm, Z MAE {rec['z_mae_um']:.3f} um")
 
 
 def main() -> None:

@@ -33,6 +33,7 @@ def as_real_image(image: Any, *, name: str = "hologram", batch: bool = False,
         if image.dtype.type not in _REAL_DTYPES:
             raise TypeError(f"{name} must have an integer or float dtype (uint8, uint16, float32"
                             f", ...), got {image.dtype}")
+        integral_input = image.dtype.kind in "ui"
         tensor = torch.from_numpy(np.ascontiguousarray(image).astype(np.float32, copy=False))
     ndims = (2, 3) if batch else (2,)
     if tensor.ndim not in ndims:
@@ -42,8 +43,11 @@ def as_real_image(image: Any, *, name: str = "hologram", batch: bool = False,
         raise ValueError(f"{name} is empty (shape {tuple(tensor.shape)})")
     if min(tensor.shape[-2:]) < 8:
         raise ValueError(f"{name} must be at least 8 x 8 pixels, got {tuple(tensor.shape[-2:])}")
+    integral = not tensor.is_floating_point() if isinstance(image, torch.Tensor) \
+        else integral_input
     tensor = tensor.to(device=device, dtype=torch.float32)
-    if not bool(torch.isfinite(tensor).all()):
+    # Integers are always finite: the check costs as much as an FFT on a 1 MP frame.
+    if not integral and not bool(torch.isfinite(tensor).all()):
         bad = int((~torch.isfinite(tensor)).sum())
         raise ValueError(f"{name} contains {bad} NaN or infinite value(s)")
     if not allow_constant:

@@ -12,7 +12,8 @@ from holopose.optics.field import Field
 from holopose.optics.phase import remove_tilt as _remove_tilt
 from holopose.optics.setup import SetUp
 
-__all__ = ["CarrierPeak", "NoCarrierError", "detect_carrier", "sideband_filter", "demodulate"]
+__all__ = ["CarrierPeak", "NoCarrierError", "detect_carrier", "sideband_filter", "demodulate",
+           "FocusedSideband"]
 
 
 class NoCarrierError(ValueError):
@@ -240,3 +241,95 @@ def _sideband(holo: torch.Tensor, carrier: tuple[float, float], radius: float,
         ramp = -2 * math.pi * (dx * u[None, :] + dy * v[:, None])
         values = values * torch.polar(torch.ones_like(ramp), ramp).to(values.dtype)
     return values.to(torch.complex64)
+
+
+class FocusedSideband:
+    """Demodulation and refocusing in one pass, for frames of one shape at video rate.
+
+    The same physics as ``propagate(demodulate(...), z)`` (side-band filter, pixel-integration
+    compensation, angular-spectrum kernel at the object's exact frequencies), with what does not
+    depend on the frame precomputed: one real FFT of the frame, a gather of the side band's
+    block, one product and one small inverse FFT. The field comes out on the cropped grid (pixel
+    ``setup.pixel_um * H / crop``), with the target's tilt optionally flattened.
+
+    Args:
+        setup: the set-up (its carrier is used as given: no detection).
+        shape: (H, W) of the frames; default the set-up's.
+        crop: side of the output grid; it must hold the side band (about 2.2 NA / lambda).
+        filter_edge: relative width of the filter's raised-cosine edge.
+    """
+
+    def __init__(self, setup: SetUp, shape: tuple[int, int] | None = None, *, crop: int = 512,
+                 filter_edge: float = 0.1):
+        if not isinstance(setup, SetUp):
+            raise TypeError(f"setup must be a holopose.SetUp, got {type(setup).__name__}")
+        h, w = tuple(shape) if shape is not None else setup.shape
+        oh, ow = _crop_shape(crop, (h, w)) or (h, w)
+        radius = setup.passband_radius_cpp
+        need = 2 * radius * (1 + filter_edge)
+        if oh < need * h or ow < need * w:
+            raise ValueError(f"crop {(oh, ow)} is too small for the side band: it needs at least "
+                             f"{math.ceil(need * h)} x {math.ceil(need * w)} pixels")
+        self.setup, self.shape, self.out_shape = setup, (h, w), (oh, ow)
+        fxc, fyc = setup.carrier_cpp
+        self.kx, self.ky = round(fxc * w), round(fyc * h)
+        self.dx, self.dy = fxc - self.kx / w, fyc - self.ky / h
+        jy = torch.fft.fftfreq(oh, d=1.0 / oh).long()
+        jx = torch.fft.fftfreq(ow, d=1.0 / ow).long()
+        self.rows = (self.ky + jy) % h
+        cols = self.kx + jx
+        filt = sideband_filter((oh, ow), radius * h / oh, edge=filter_edge).to(torch.float64)
+        support = filt.abs().sum(0) > 0
+        # A real frame's spectrum is Hermitian: the half that rfft2 keeps holds the side band
+        # when its support has non-negative column frequencies below Nyquist.
+        self.half = bool(((cols[support] >= 0) & (cols[support] <= w // 2)).all())
+        self.cols = cols.clamp(0, w // 2) if self.half else cols % w
+        fy_h = (self.ky + jy).double().reshape(-1, 1) / h      # hologram frequency, cycles/px
+        fx_h = cols.double().reshape(1, -1) / w
+        fill = setup.camera.fill_factor
+        if fill > 0:
+            mtf = torch.sinc(fill * fy_h) * torch.sinc(fill * fx_h)
+            filt = filt / mtf.clamp_min(0.05)
+        self.gain = (filt * (oh * ow) / (h * w)).to(torch.complex64)
+        # Object-space frequencies of the block's bins, cycles/um (exact sub-bin carrier).
+        fo_y = (jy.double().reshape(-1, 1) / h - self.dy) / setup.pixel_um
+        fo_x = (jx.double().reshape(1, -1) / w - self.dx) / setup.pixel_um
+        lam = setup.wavelength_um
+        arg = 1 / lam ** 2 - fo_x ** 2 - fo_y ** 2
+        self.kz = (torch.sqrt(arg.clamp_min(0)) - 1 / lam).float()   # piston removed
+        self.pixel_um = setup.pixel_um * h / oh
+        self.u = (torch.arange(ow, dtype=torch.float64) - ow // 2) * (w / ow)
+        self.v = (torch.arange(oh, dtype=torch.float64) - oh // 2) * (h / oh)
+
+    def spectrum(self, hologram: Any) -> torch.Tensor:
+        """The frame's side-band block (oh, ow), complex64, filtered and scaled."""
+        return self._spectrum(as_real_image(hologram))
+
+    def _spectrum(self, holo: torch.Tensor) -> torch.Tensor:
+        """:meth:`spectrum` of a frame already checked and converted (float32 (H, W))."""
+        if tuple(holo.shape) != self.shape:
+            raise ValueError(f"the frame is {holo.shape[0]} x {holo.shape[1]} px, expected "
+                             f"{self.shape[0]} x {self.shape[1]} px")
+        spec = torch.fft.rfft2(holo) if self.half else torch.fft.fft2(holo)
+        return spec[self.rows][:, self.cols] * self.gain
+
+    def field(self, hologram: Any, z_um: float, *, tilt_cpp: tuple[float, float] = (0.0, 0.0),
+              block: torch.Tensor | None = None) -> Field:
+        """The in-focus field at ``z_um`` on the cropped grid.
+
+        Args:
+            hologram: the frame (H, W), DN (ignored when ``block`` is given).
+            z_um: refocus distance, um.
+            tilt_cpp: the object wave's offset from the carrier (the target's tilt), cycles/px
+                of the frame: its phase ramp is removed, so the field's background is flat.
+            block: a side-band block from :meth:`spectrum`, to refocus one frame at several Z.
+        """
+        spec = self.spectrum(hologram) if block is None else block
+        phase = (2 * math.pi * float(z_um)) * self.kz
+        values = torch.fft.ifft2(spec * torch.polar(torch.ones_like(phase), phase))
+        ramp_x = -2 * math.pi * (self.dx + float(tilt_cpp[0])) * self.u
+        ramp_y = -2 * math.pi * (self.dy + float(tilt_cpp[1])) * self.v
+        ex = torch.polar(torch.ones_like(ramp_x), ramp_x).to(torch.complex64)
+        ey = torch.polar(torch.ones_like(ramp_y), ramp_y).to(torch.complex64)
+        values = values * ey[:, None] * ex[None, :]
+        return Field(values, self.pixel_um, tuple(self.setup.carrier_cpp))

@@ -772,7 +772,7 @@ def decode_pattern(image_or_field: Any, *, period_um: float, code_bits: int,
                    min_margin: float = 0.75, max_mismatches: int = 1,
                    min_cell_margin: float = 0.15, pixel_tolerance: float = 0.03,
                    max_sigma_um: float = 0.02, max_saturated: float | None = 0.05,
-                   max_p_wrong: float = 1e-3) -> PatternPose:
+                   max_p_wrong: float = 1e-3, lattice: Lattice | None = None) -> PatternPose:
     """Absolute in-plane pose of the megarena pattern in an in-focus image or complex field.
 
     Args:
@@ -796,6 +796,10 @@ def decode_pattern(image_or_field: Any, *, period_um: float, code_bits: int,
         max_saturated: largest fraction of pixels at the image's maximum value accepted (a
             clipped camera frame); None turns the check off (maps that reach their maximum by
             design, such as the learned dot maps).
+        lattice: the pattern's lattice in this image, when it is already known (for example
+            from :class:`holopose.pattern.lobes.LobeMeter`, scaled to this image's pixels):
+            the spectral fit is skipped and only the code is read. Its phases may be known
+            modulo pi only: both dot polarities are tried anyway.
 
     The default thresholds were chosen on a calibration run of ``benchmarks/xy_stress.py``
     (seed 1, 700 views) and checked on a different seed; see the README.
@@ -833,7 +837,13 @@ def decode_pattern(image_or_field: Any, *, period_um: float, code_bits: int,
     if min(h, w) < min_view * 4:
         return refuse(f"the image ({h} x {w} px) is smaller than the minimum view of "
                       f"3(N+1) = {min_view} periods at the smallest period of 4 px")
-    lat = measure_lattice(img, max_period_px=min(40.0, min(h, w) / 4))
+    if lattice is None:
+        lat = measure_lattice(img, max_period_px=min(40.0, min(h, w) / 4))
+    elif isinstance(lattice, Lattice):
+        lat = lattice
+    else:
+        raise TypeError(f"lattice must be a holopose.pattern.decode.Lattice or None, got "
+                        f"{type(lattice).__name__}")
     details["lattice"] = lat
     if not lat.found:
         return refuse(lat.reason)

@@ -35,6 +35,7 @@ class MeasuredPose:
         reason: why ``decoded`` is False ("" when decoded).
         bits_read, margin: the decoder's confidences (see :class:`PatternPose`).
         sigma_um: 1-sigma of (x, y) from the phase fits, um.
+        sigma_z_um: 1-sigma of Z from the lobes' noise, um (Talbot Z only; NaN otherwise).
         times_ms: wall time of each stage ("z", "reconstruct", "decode", "total"), ms.
     """
 
@@ -50,6 +51,7 @@ class MeasuredPose:
     margin: float = 0.0
     sigma_um: tuple[float, float] = (float("nan"), float("nan"))
     times_ms: dict[str, float] = field(default_factory=dict)
+    sigma_z_um: float = float("nan")
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -69,15 +71,24 @@ def _quarter_turn_distance(alpha: float) -> float:
     return abs(math.remainder(alpha, math.pi / 2))
 
 
-def measure_pose(hologram: Any, setup: SetUp, *, z_method: str = "tinygedanken-1",
+def measure_pose(hologram: Any, setup: SetUp, *, z_method: str = "talbot",
                  z_range_um: tuple[float, float] | None = None) -> MeasuredPose:
     """The pose of the pattern in one off-axis hologram (H, W), raw DN.
 
     Args:
         hologram: the camera frame.
         setup: the set-up (carrier, pixel size, pattern).
-        z_method: a Z model name or path, or "classical".
-        z_range_um: the Z range to search (classical) or to check the model against.
+        z_method: "talbot" (Z from the phases of the pattern's lattice lobes in the raw
+            frame, :mod:`holopose.pattern.lobes`; any alpha, absolute over +-180 um on the
+            default set-up), a Z model name or path (e.g. "tinygedanken-1"), or "classical".
+        z_range_um: the Z range to search (classical), to check the model against, or (talbot)
+            the range the target may be in: beyond the Talbot range the classical autofocus
+            first gives a coarse Z.
+
+    With "talbot", the code is read on a 512 x 512 reconstruction with the lattice the lobes
+    measured (:class:`holopose.pose.spectral.AbsoluteMeter`); for many frames of one shape, use
+    an ``AbsoluteMeter`` directly (its grids are computed once) or a
+    :class:`holopose.track.Tracker`.
 
     Z comes from ``z_method``. A learned Z is replaced by the classical autofocus (over
     ``z_range_um``, default the model's range) when it is extrapolated, or when the decoded alpha
@@ -108,6 +119,8 @@ def measure_pose(hologram: Any, setup: SetUp, *, z_method: str = "tinygedanken-1
 
     fallback = ""
     method = z_method
+    if z_method == "talbot":
+        return _measure_talbot(hologram, setup, z_range_um, t_start)
     if z_method == "classical":
         z = classical_z(z_range_um or (-250.0, 250.0))
         res = decode_at(z)
@@ -142,3 +155,29 @@ def measure_pose(hologram: Any, setup: SetUp, *, z_method: str = "tinygedanken-1
                         decoded=res.decoded, z_method=method, z_fallback=fallback,
                         reason=res.reason, bits_read=res.bits_read, margin=res.margin,
                         sigma_um=res.sigma_um, times_ms=times)
+
+
+def _measure_talbot(hologram: Any, setup: SetUp, z_range_um: tuple[float, float] | None,
+                    t_start: float) -> MeasuredPose:
+    from holopose.optics._checks import as_real_image
+    from holopose.pose.spectral import AbsoluteMeter
+    img = as_real_image(hologram)
+    meter = AbsoluteMeter(setup, tuple(img.shape))
+    prior, fallback, times = None, "", {}
+    if z_range_um is not None and max(abs(z_range_um[0]), abs(z_range_um[1])) > meter.z_span_um:
+        t0 = time.perf_counter()
+        prior = float(estimate_z(img, setup, method="classical", z_range_um=z_range_um))
+        times["z_prior"] = (time.perf_counter() - t0) * 1e3
+        fallback = (f"coarse Z from the classical autofocus: the range {z_range_um} exceeds "
+                    f"the Talbot range +-{meter.z_span_um:.0f} um")
+    res = meter.measure(img, z_prior_um=prior)
+    times.update({("z" if k == "lobes" else "reconstruct" if k == "field" else k): v
+                  for k, v in res.times_ms.items() if k != "total"})
+    times["total"] = (time.perf_counter() - t_start) * 1e3
+    pp = res.pattern
+    return MeasuredPose(x_um=res.x_um, y_um=res.y_um, z_um=res.z_um, alpha_rad=res.alpha_rad,
+                        decoded=res.decoded, z_method="talbot", z_fallback=fallback,
+                        reason=res.reason, bits_read=pp.bits_read if pp else 0,
+                        margin=pp.margin if pp else 0.0,
+                        sigma_um=pp.sigma_um if pp else (float("nan"),) * 2,
+                        sigma_z_um=res.sigma_z_um, times_ms=times)

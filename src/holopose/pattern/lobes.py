@@ -1,0 +1,454 @@
+"""The pattern's lattice lobes read straight from the raw hologram: Z, fine X/Y and alpha.
+
+Why this works. In an off-axis hologram the side band at carrier + f holds the object wave's
+spectrum at f. The pattern is r = 1 + kappa D with D a real sum of dots on the lattice sites, so
+its spectrum has lobes at f = t + n1 g1 + n2 g2 (t: the surface tilt, g1, g2: the lattice), and
+defocus by -Z multiplies each lobe by exp(-i 2 pi Z kz(f)), kz = sqrt(1/lambda^2 - |f|^2).
+For a pair of opposite lobes +-o (o = n1 g1 + n2 g2):
+
+- the **sum** of their phases, S(o) = A + 2 pi Z d(o) with d(o) = 2 kz(t) - kz(t + o) - kz(t - o)
+  (about lambda |o|^2), holds Z: the dot contrast, the reference phase and the code content
+  (D real, so D^(-f) = conj D^(f)) enter only through A, common to every pair. Comparing pairs
+  of different |o| removes A: Z from the Talbot phase, with no model of the target and no
+  refocusing. The (1/3, 2/3) code-period lobes (the 3-site structure of the reference and
+  coding lines) make it unambiguous over +-1 / (2 (d(2/3 g) - d(1/3 g))), +-180 um here; the
+  fundamentals and diagonals then give the precision.
+- the **difference** of their phases, refocused by Z, is 4 pi (o . position) / P: the fine
+  position along each lattice vector, modulo P/2 (the code reading or the previous frame picks
+  the branch).
+
+Each lobe is a windowed DFT of the raw frame at one frequency, evaluated as two small matrix
+products (cheaper than one FFT of the frame); the frequencies are refined by Newton steps on
+the first moments, then fitted jointly by the lattice model. Nothing here refocuses or inverts
+a full spectrum.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+
+from holopose.optics._checks import as_real_image
+from holopose.optics.setup import SetUp
+
+__all__ = ["LobeMeter", "LobeMeasurement", "FINE_ORDERS", "CODE_ORDERS", "z_span_um"]
+
+#: Lattice orders (n1, n2) of the fine lobes: the fundamentals and the diagonals, both signs.
+FINE_ORDERS: tuple[tuple[float, float], ...] = (
+    (1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (-1, -1), (1, -1), (-1, 1))
+#: The code-period lobes (one third and two thirds of a fundamental), both axes, both signs.
+CODE_ORDERS: tuple[tuple[float, float], ...] = (
+    (1 / 3, 0), (-1 / 3, 0), (2 / 3, 0), (-2 / 3, 0),
+    (0, 1 / 3), (0, -1 / 3), (0, 2 / 3), (0, -2 / 3))
+
+#: Lobes weaker than this many times the noise floor are not used.
+MIN_SNR = 8.0
+
+
+@dataclass(frozen=True)
+class LobeMeasurement:
+    """What the lobes of one frame say (hologram pixel units; phases at the centre pixel).
+
+    Attributes:
+        found: the lattice lobes were found with enough signal (``reason`` says why not).
+        g: the lattice vectors (g1, g2), each (fx, fy) in cycles/px of the frame, right-handed
+            (g1 x g2 > 0 with rows downwards); which one is pattern x is not known here.
+        tilt_cpp: the object wave's DC offset from the carrier (the surface tilt), cycles/px.
+        z_um: the refocus distance Z from the Talbot phases, um (NaN if not measured).
+        sigma_z_um: its 1-sigma from the lobes' noise, um.
+        z_coarse_um: Z from the code-period lobes alone (NaN when they were not used), um.
+        theta: (theta1, theta2) = 2 pi (position along g1, g2) / P, rad, in (-pi, pi]: the
+            fine position of the centre pixel in focus. The precise value comes from the pair
+            differences (modulo pi); the branch, from ``single`` and ``constant_rad``. It
+            assumes a dot whose Fourier coefficients at g and g1 + g2 have the same sign (any
+            square dot; disc dots narrower than 0.6 P). Bright and dark dots differ by pi on
+            both axes at once, which the code reading resolves.
+        sigma_theta: their 1-sigma, rad.
+        single: refocused phases of the +g1 and +g2 lobes minus the DC lobe's, rad: theta + K.
+        constant_rad: K, from the g1, g2 and g1 + g2 lobes (s1 + s2 - s12), rad.
+        snr: signal-to-noise ratio of the weakest fundamental lobe.
+        residual_rad: RMS residual of the Z fit over the lobe pairs, rad (a consistency check).
+        seconds: wall time of the measurement, s.
+    """
+
+    found: bool
+    g: tuple[tuple[float, float], tuple[float, float]] = ((math.nan,) * 2, (math.nan,) * 2)
+    tilt_cpp: tuple[float, float] = (math.nan, math.nan)
+    z_um: float = math.nan
+    sigma_z_um: float = math.nan
+    z_coarse_um: float = math.nan
+    theta: tuple[float, float] = (math.nan, math.nan)
+    sigma_theta: tuple[float, float] = (math.nan, math.nan)
+    single: tuple[float, float] = (math.nan, math.nan)
+    constant_rad: float = math.nan
+    snr: float = 0.0
+    residual_rad: float = math.nan
+    reason: str = ""
+    seconds: float = 0.0
+    details: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
+
+    @property
+    def period_px(self) -> float:
+        """Mean apparent period of the two lattice vectors, px."""
+        return 0.5 * sum(1.0 / math.hypot(*g) for g in self.g)
+
+
+def z_span_um(setup: SetUp) -> float:
+    """Half-width of the Z interval the code-period lobes measure without ambiguity, um."""
+    f = 1.0 / setup.pattern.period_um
+    lam = setup.wavelength_um
+
+    def d(o: float) -> float:
+        return 2 / lam - 2 * math.sqrt(1 / lam ** 2 - (o * f) ** 2)
+    return 0.5 / (d(2 / 3) - d(1 / 3))
+
+
+def _wrap(x: np.ndarray | float) -> np.ndarray | float:
+    return np.remainder(np.asarray(x) + np.pi, 2 * np.pi) - np.pi
+
+
+class LobeMeter:
+    """Measures the lattice lobes of frames of one shape (precomputes the window and grids).
+
+    Args:
+        setup: the set-up (carrier, wavelength, pixel, pattern period).
+        shape: (H, W) of the frames; default the set-up's.
+        iterations: Newton steps on each lobe's frequency when no guess is given.
+    """
+
+    def __init__(self, setup: SetUp, shape: tuple[int, int] | None = None, *,
+                 iterations: int = 3):
+        if not isinstance(setup, SetUp):
+            raise TypeError(f"setup must be a holopose.SetUp, got {type(setup).__name__}")
+        h, w = tuple(shape) if shape is not None else setup.shape
+        period_px = setup.pattern.period_um / setup.pixel_um
+        if min(h, w) < 16 * period_px:
+            raise ValueError(f"frames of {h} x {w} px hold fewer than 16 periods "
+                             f"({period_px:.1f} px each): too few for the lattice lobes")
+        self.setup = setup
+        self.shape = (int(h), int(w))
+        self.iterations = int(iterations)
+        self.u = torch.arange(w, dtype=torch.float64) - w // 2
+        self.v = torch.arange(h, dtype=torch.float64) - h // 2
+        # cos^2 about the centre pixel, zero at the first row/column: symmetric about the
+        # centre, so that a lobe's phase there does not depend on a small frequency error.
+        wx = torch.cos(math.pi * self.u / w) ** 2
+        wy = torch.cos(math.pi * self.v / h) ** 2
+        self.window = (wy[:, None] * wx[None, :]).float()
+        m0 = float(wx.sum() * wy.sum())
+        self.m2 = (float((wx * self.u ** 2).sum() * wy.sum()) / m0,
+                   float((wy * self.v ** 2).sum() * wx.sum()) / m0)
+        self.u32, self.v32 = self.u.float(), self.v.float()
+        self.carrier = np.array(setup.carrier_cpp, dtype=np.float64)
+        self.g_nominal = setup.pixel_um / setup.pattern.period_um
+        self.noise_probes = self._noise_probes()
+
+    # ------------------------------------------------------------------ DFT machinery
+    def _dft(self, wimg: torch.Tensor, f: np.ndarray, moments: bool
+             ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        """Windowed DFT at K frequencies f (K, 2) = (fx, fy) cycles/px, phase at the centre.
+
+        Returns A (K,) and, with ``moments``, the first and second moments (Mx, My, Mxx, Myy)
+        (K,) each: sums of the windowed frame times u, v, u^2, v^2 (px from the centre) and the
+        DFT kernel (complex128).
+        """
+        fx = torch.from_numpy(np.ascontiguousarray(f[:, 0]))
+        fy = torch.from_numpy(np.ascontiguousarray(f[:, 1]))
+        ax = (-2 * math.pi) * fx[:, None] * self.u[None, :]
+        ay = (-2 * math.pi) * fy[:, None] * self.v[None, :]
+        cx, sx = torch.cos(ax).float(), torch.sin(ax).float()
+        cols = [cx, sx]
+        if moments:
+            u, u2 = self.u32, self.u32 * self.u32
+            cols += [cx * u, sx * u, cx * u2, sx * u2]
+        basis = torch.cat(cols, 0).T.contiguous()          # (W, 2K or 6K)
+        rows = (wimg @ basis).double()                      # (H, 2K or 6K)
+        k = f.shape[0]
+        ey = torch.polar(torch.ones_like(ay), ay).T         # (H, K)
+
+        def part(n: int) -> torch.Tensor:
+            return torch.complex(rows[:, 2 * n * k:(2 * n + 1) * k],
+                                 rows[:, (2 * n + 1) * k:(2 * n + 2) * k])
+        r = part(0)
+        a = (ey * r).sum(0).numpy()
+        if not moments:
+            return a, None
+        v = self.v[:, None]
+        ru, ruu = part(1), part(2)
+        return a, ((ey * ru).sum(0).numpy(), (ey * v * r).sum(0).numpy(),
+                   (ey * ruu).sum(0).numpy(), (ey * v * v * r).sum(0).numpy())
+
+    def _noise_probes(self) -> np.ndarray:
+        """A few frequencies that hold no signal: far from DC's autocorrelation disc, from both
+        side bands and from the Nyquist edges."""
+        r = self.setup.passband_radius_cpp
+        c = self.carrier
+        pts = []
+        for fx in np.linspace(-0.45, 0.45, 19):
+            for fy in np.linspace(-0.45, 0.45, 19):
+                p = np.array([fx, fy])
+                if (np.hypot(*p) > 2 * r + 0.04 and np.hypot(*(p - c)) > r + 0.04
+                        and np.hypot(*(p + c)) > r + 0.04):
+                    pts.append(p)
+        pts = np.array(pts) if pts else np.zeros((0, 2))
+        if len(pts) > 6:
+            pts = pts[np.linspace(0, len(pts) - 1, 6).astype(int)]
+        return pts
+
+    # ------------------------------------------------------------------ lattice search
+    def _search_grid(self) -> None:
+        """The block of FFT bins around the carrier that can hold the DC and the fundamentals."""
+        h, w = self.shape
+        g0 = self.g_nominal
+        reach = 0.4 * g0 + 1.1 * g0 + 2.0 / min(h, w)
+        ry, rx = int(math.ceil(reach * h)), int(math.ceil(reach * w))
+        ky, kx = round(self.carrier[1] * h), round(self.carrier[0] * w)
+        rows = torch.arange(ky - ry, ky + ry + 1)
+        cols = torch.arange(kx - rx, kx + rx + 1)
+        # rfft2 keeps the half plane fx >= 0; use it when the block lies in it.
+        self._half = bool(cols.min() >= 0 and cols.max() <= w // 2)
+        self._rows = rows % h
+        self._cols = cols if self._half else cols % w
+        self._bin_fy = (rows.double() / h).reshape(-1, 1)
+        self._bin_fx = (cols.double() / w).reshape(1, -1)
+
+    def _search(self, wimg: torch.Tensor) -> tuple[np.ndarray, np.ndarray, np.ndarray] | str:
+        """Integer-bin estimates of the DC (carrier + tilt) and the two lattice vectors."""
+        if not hasattr(self, "_rows"):
+            self._search_grid()
+        spec = torch.fft.rfft2(wimg) if self._half else torch.fft.fft2(wimg)
+        mag = spec[self._rows][:, self._cols].abs().double()
+        fx, fy = self._bin_fx, self._bin_fy
+        g0 = self.g_nominal
+        rad = torch.sqrt((fx - self.carrier[0]) ** 2 + (fy - self.carrier[1]) ** 2)
+        zero = torch.zeros_like(mag)
+        cols = mag.shape[1]
+        r, c = divmod(int(torch.argmax(torch.where(rad <= 0.4 * g0, mag, zero))), cols)
+        dc = np.array([float(fx[0, c]), float(fy[r, 0])])
+        dx, dy = (fx - dc[0]).expand_as(mag), (fy - dc[1]).expand_as(mag)
+        rr = torch.sqrt(dx ** 2 + dy ** 2)
+        masked = torch.where((rr >= 0.9 * g0) & (rr <= 1.1 * g0), mag, zero)
+        r1, c1 = divmod(int(torch.argmax(masked)), cols)
+        v1 = np.array([float(dx[r1, c1]), float(dy[r1, c1])])
+        a1 = math.atan2(v1[1], v1[0])
+        dang = torch.remainder(torch.atan2(dy, dx) - a1 + math.pi / 2, math.pi) - math.pi / 2
+        masked2 = torch.where(dang.abs() > math.radians(60), masked, zero)
+        if float(masked2.max()) <= 0:
+            return "no second lattice lobe"
+        r2, c2 = divmod(int(torch.argmax(masked2)), cols)
+        v2 = np.array([float(dx[r2, c2]), float(dy[r2, c2])])
+        if v1[0] * v2[1] - v1[1] * v2[0] < 0:
+            v2 = -v2
+        return dc, v1, v2
+
+    # ------------------------------------------------------------------ measurement
+    def measure(self, hologram: Any, *, lattice: tuple[Any, Any, Any] | None = None,
+                z_prior_um: float | None = None, iterations: int | None = None,
+                code_lobes: bool | None = None) -> LobeMeasurement:
+        """Measure the lobes of one frame.
+
+        Args:
+            hologram: raw frame (H, W) of the meter's shape, DN (numpy or torch).
+            lattice: a guess (g1, g2, tilt_cpp) from the previous frame (cycles/px); it keeps
+                the labelling of g1 and g2. None searches the spectrum (one FFT).
+            z_prior_um: Z expected (the previous frame's), um; it picks the Talbot branch. None
+                measures Z absolutely from the code-period lobes (over +-z_span_um).
+            iterations: Newton steps on the frequencies (default: 1 with a guess, else the
+                meter's ``iterations``).
+            code_lobes: use the code-period lobes (default: only when there is no Z prior).
+        """
+        t0 = time.perf_counter()
+        img = as_real_image(hologram)
+        return self._measure(img, t0, lattice, z_prior_um, iterations, code_lobes)
+
+    def _measure(self, img: torch.Tensor, t0: float, lattice: tuple[Any, Any, Any] | None,
+                 z_prior_um: float | None, iterations: int | None, code_lobes: bool | None
+                 ) -> LobeMeasurement:
+        """:meth:`measure` on a frame already checked and converted (float32 (H, W))."""
+        if tuple(img.shape) != self.shape:
+            raise ValueError(f"the frame is {img.shape[0]} x {img.shape[1]} px, this meter "
+                             f"measures {self.shape[0]} x {self.shape[1]} px frames")
+        wimg = (img - img.mean()) * self.window
+        if lattice is None:
+            found = self._search(wimg)
+            if isinstance(found, str):
+                return LobeMeasurement(False, reason=found, seconds=time.perf_counter() - t0)
+            dc, g1, g2 = found
+            tilt = dc - self.carrier
+            steps = self.iterations if iterations is None else iterations
+        else:
+            g1, g2, tilt = (np.asarray(x, dtype=np.float64) for x in lattice)
+            steps = 1 if iterations is None else iterations
+        use_code = (z_prior_um is None) if code_lobes is None else bool(code_lobes)
+
+        fine = np.array(((0, 0),) + FINE_ORDERS, dtype=np.float64)
+        it = 0
+        while it < steps:
+            it += 1
+            f = self.carrier + tilt + fine[:, :1] * g1 + fine[:, 1:] * g2
+            a, (mx, my, mxx, myy) = self._dft(wimg, f, True)
+            # Newton on the phase of the lobe: Im(M/A) = 2 pi delta var, var the lobe's own
+            # spatial variance (window times illumination times pattern), not the window's.
+            cx, cy = mx / a, my / a
+            var = np.stack([(mxx / a).real - cx.real ** 2, (myy / a).real - cy.real ** 2], 1)
+            var = np.clip(var, 0.05 * np.array(self.m2), 2 * np.array(self.m2))
+            step = np.stack([cx.imag, cy.imag], 1) / (2 * np.pi * var)
+            step = np.clip(step, -2e-3, 2e-3)
+            weight = np.abs(a) ** 2
+            g1, g2, dc = self._fit_lattice(f + step, fine, weight)
+            tilt = dc - self.carrier
+            # From a search (bin accuracy) go on until the steps are negligible.
+            if lattice is None and it == steps and steps < 2 * self.iterations \
+                    and float(np.abs(step).max()) > 2e-6:
+                steps += 1
+        orders = fine if not use_code else np.concatenate([fine, np.array(CODE_ORDERS)])
+        f = self.carrier + tilt + orders[:, :1] * g1 + orders[:, 1:] * g2
+        probes = len(self.noise_probes)
+        a, _ = self._dft(wimg, np.concatenate([f, self.noise_probes]), False)
+        a, noise = a[:len(f)], (float(np.sqrt(np.mean(np.abs(a[len(f):]) ** 2))) if probes
+                                else math.nan)
+        mag = np.abs(a)
+        snr = mag / noise if math.isfinite(noise) and noise > 0 else np.full_like(mag, np.inf)
+        fund_snr = float(snr[1:5].min())
+        details = {"orders": orders, "amplitude": a, "noise": noise, "freq_cpp": f}
+        base = dict(g=(tuple(g1), tuple(g2)), tilt_cpp=tuple(tilt), snr=fund_snr,
+                    details=details)
+        period = 1 / math.hypot(*g1)
+        nominal = 1 / self.g_nominal
+        if not (fund_snr >= MIN_SNR):
+            return LobeMeasurement(False, reason=f"no lattice: its lobes are {fund_snr:.1f} "
+                                   f"times the noise (need {MIN_SNR:g})",
+                                   seconds=time.perf_counter() - t0, **base)
+        if abs(period / nominal - 1) > 0.05:
+            return LobeMeasurement(False, reason=f"the lattice period is {period:.2f} px, not "
+                                   f"the expected {nominal:.2f} px", seconds=time.perf_counter()
+                                   - t0, **base)
+
+        phase = np.angle(a)
+        sig = np.where(snr > 0, 1.0 / (np.sqrt(2) * snr), np.inf)   # phase noise per lobe
+        obj = (f - self.carrier) / self.setup.pixel_um              # cycles/um
+        lam = self.setup.wavelength_um
+        kz = np.sqrt(np.clip(1 / lam ** 2 - (obj ** 2).sum(1), 0, None)) - 1 / lam
+        index = {tuple(np.round(o, 6)): i for i, o in enumerate(orders)}
+
+        def pair(o: tuple[float, float]) -> tuple[int, int]:
+            return index[tuple(np.round(o, 6))], index[tuple(np.round((-o[0], -o[1]), 6))]
+
+        # Pair sums: S = A + 2 pi Z d, d = 2 kz(t) - kz(t + o) - kz(t - o).
+        positive = [o for o in map(tuple, orders) if (o[0] > 0 or (o[0] == 0 and o[1] > 0))]
+        rows = []
+        for o in positive:
+            i, j = pair(o)
+            if snr[i] < MIN_SNR or snr[j] < MIN_SNR:
+                continue
+            rows.append((phase[i] + phase[j], 2 * kz[0] - kz[i] - kz[j],
+                         math.hypot(sig[i], sig[j]), o))
+        s = np.array([r[0] for r in rows])
+        d = np.array([r[1] for r in rows])
+        sd = np.array([r[2] for r in rows])
+        is_code = np.array([abs(r[3][0]) % 1 > 1e-6 or abs(r[3][1]) % 1 > 1e-6 for r in rows])
+        if len(rows) - int(is_code.sum()) < 2:
+            return LobeMeasurement(False, reason="Z unknown: fewer than two fine lobe pairs "
+                                   "above the noise", seconds=time.perf_counter() - t0, **base)
+
+        z_coarse = math.nan
+        if z_prior_um is not None:
+            z = float(z_prior_um)
+        elif is_code.sum() >= 2:
+            z_coarse = self._coarse_z(rows)
+            z = z_coarse
+        else:
+            return LobeMeasurement(False, reason="Z unknown: no prior and too few code-period "
+                                   "lobes", seconds=time.perf_counter() - t0, **base)
+        if not math.isfinite(z):
+            return LobeMeasurement(False, reason="Z unknown: the code-period lobes disagree",
+                                   seconds=time.perf_counter() - t0, **base)
+        # Unwrap every pair sum against the current Z (A is their weighted circular mean at
+        # that Z), then fit (A, Z); twice, so that a coarse Z off by a few um still lands
+        # every pair on its branch (safe while the error is below 1 / (4 max d), ~30 um).
+        fit_z = z
+        wts = 1 / sd ** 2
+        design = np.stack([np.ones(len(s)), 2 * np.pi * d], 1)
+        for _ in range(2):
+            fit_a = float(np.angle(np.sum(wts * np.exp(1j * (s - 2 * np.pi * fit_z * d)))))
+            pred = fit_a + 2 * np.pi * fit_z * d
+            unwrapped = pred + _wrap(s - pred)
+            sol, *_ = np.linalg.lstsq(design * np.sqrt(wts)[:, None],
+                                      unwrapped * np.sqrt(wts), rcond=None)
+            fit_a, fit_z = float(sol[0]), float(sol[1])
+        res = unwrapped - design @ sol
+        cov = np.linalg.inv(design.T @ (design * wts[:, None]))
+        sigma_z = float(math.sqrt(cov[1, 1]))
+        residual = float(np.sqrt(np.mean(res ** 2)))
+
+        # Refocused phases, then the fine position from the pair differences.
+        psi = phase + 2 * np.pi * fit_z * kz
+        half, sigma_theta = self._positions(psi, sig, pair)
+        # Single-sided phases against the DC lobe: theta + K, with K (the dot contrast against
+        # the background, the fill) the same for g1, g2 and g1 + g2, so that K itself is
+        # s1 + s2 - s12 and each theta is known modulo 2 pi, not only modulo pi.
+        s1, s2, s12 = (float(_wrap(psi[pair(o)[0]] - psi[0])) for o in ((1, 0), (0, 1), (1, 1)))
+        constant = float(_wrap(s1 + s2 - s12))
+        theta = tuple(float(_wrap(h + math.pi * round(float(_wrap(s - constant - h)) / math.pi)))
+                      for h, s in zip(half, (s1, s2)))
+        single = (s1, s2)
+        details.update(z_fit_rows=len(rows), pair_sum_residuals=res)
+        return LobeMeasurement(True, z_um=fit_z, sigma_z_um=sigma_z, z_coarse_um=z_coarse,
+                               theta=theta, sigma_theta=sigma_theta, single=single,
+                               constant_rad=constant, residual_rad=residual, seconds=time.perf_counter() - t0, **base)
+
+    @staticmethod
+    def _fit_lattice(f: np.ndarray, orders: np.ndarray, weight: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Weighted least squares of f = carrier + t + n1 g1 + n2 g2 (per axis)."""
+        design = np.stack([np.ones(len(orders)), orders[:, 0], orders[:, 1]], 1)
+        sw = np.sqrt(weight / weight.max())[:, None]
+        sol, *_ = np.linalg.lstsq(design * sw, f * sw, rcond=None)   # (3, 2)
+        return sol[1], sol[2], sol[0]   # g1, g2, and carrier + tilt
+
+    def _coarse_z(self, rows: list) -> float:
+        """Z from the 2/3 - 1/3 code-period pair sums of each axis (A cancels), um."""
+        by = {r[3]: r for r in rows}
+        zs, ws = [], []
+        for one, two in (((1 / 3, 0), (2 / 3, 0)), ((0, 1 / 3), (0, 2 / 3))):
+            k1 = next((k for k in by if np.allclose(k, one)), None)
+            k2 = next((k for k in by if np.allclose(k, two)), None)
+            if k1 is None or k2 is None:
+                continue
+            ds = _wrap(by[k2][0] - by[k1][0])
+            dd = by[k2][1] - by[k1][1]
+            zs.append(float(ds) / (2 * np.pi * dd))
+            ws.append(1 / (by[k1][2] ** 2 + by[k2][2] ** 2))
+        if not zs:
+            return math.nan
+        if len(zs) == 2 and abs(zs[0] - zs[1]) > 10.0:
+            return math.nan
+        return float(np.average(zs, weights=ws))
+
+    @staticmethod
+    def _positions(psi: np.ndarray, sig: np.ndarray, pair) -> tuple[tuple[float, float],
+                                                                     tuple[float, float]]:
+        """theta1, theta2 (mod pi) from the refocused pair differences of the fine lobes."""
+        # Each pair difference is 2 (n1 theta1 + n2 theta2) modulo 2 pi.
+        obs = []
+        for o in ((1, 0), (0, 1), (1, 1), (1, -1)):
+            i, j = pair(o)
+            obs.append((o, float(_wrap(psi[i] - psi[j])), math.hypot(sig[i], sig[j])))
+        t1 = obs[0][1] / 2
+        t2 = obs[1][1] / 2
+        design, values, wts = [], [], []
+        for (n1, n2), dphi, s in obs:
+            pred = 2 * (n1 * t1 + n2 * t2)
+            values.append(pred + float(_wrap(dphi - pred)))
+            design.append((2 * n1, 2 * n2))
+            wts.append(1 / s ** 2 if s > 0 else 0.0)
+        design_a, values_a, w = np.array(design, float), np.array(values), np.array(wts)
+        sol, *_ = np.linalg.lstsq(design_a * np.sqrt(w)[:, None], values_a * np.sqrt(w),
+                                  rcond=None)
+        cov = np.linalg.inv(design_a.T @ (design_a * w[:, None]))
+        theta = tuple(float(math.remainder(x, math.pi)) for x in sol)
+        return theta, (float(math.sqrt(cov[0, 0])), float(math.sqrt(cov[1, 1])))

@@ -1,0 +1,59 @@
+"""The pose record: what the tracker emits per frame and every sink writes (DESIGN.md section 5).
+
+One record per frame, a flat dict with the keys of :data:`POSE_COLUMNS`. Lengths in um, angles
+in rad, times in s or ms as the name says. CSV files start with ``# `` comment lines (format
+name, units), then one header row, then one row per frame; JSON-lines streams start with one
+header object ``{"format": ..., "units": {...}, "columns": [...]}``.
+"""
+from __future__ import annotations
+
+import math
+from typing import Any
+
+__all__ = ["POSE_COLUMNS", "POSE_UNITS", "TRUTH_COLUMNS", "FORMAT", "blank_record",
+           "format_value"]
+
+#: Format name written in every file's header.
+FORMAT = "holopose-poses-1"
+
+#: Columns of a pose record, in file order.
+POSE_COLUMNS = ("frame", "t_s", "x_um", "y_um", "z_um", "alpha_rad", "decoded", "mode",
+                "sigma_xy_um", "sigma_z_um", "time_ms", "note")
+
+#: The columns of a truth file (the rendered poses of a simulated stream).
+TRUTH_COLUMNS = ("frame", "x_um", "y_um", "z_um", "alpha_rad")
+
+#: Unit of each column ("" for counts, flags and text).
+POSE_UNITS = {
+    "frame": "", "t_s": "s", "x_um": "um", "y_um": "um", "z_um": "um", "alpha_rad": "rad",
+    "decoded": "", "mode": "", "sigma_xy_um": "um", "sigma_z_um": "um", "time_ms": "ms",
+    "note": "",
+}
+
+#: What ``mode`` says about a record.
+MODES = {
+    "acquire": "a full absolute measurement (Z, reconstruction, code reading)",
+    "track": "from the previous poses: lattice phases and Z continuity; no code reading",
+    "reread": "a tracked frame whose absolute code was re-read and agreed",
+    "lost": "no pattern found (decoded = 0; the pose fields are NaN)",
+    "error": "the frame could not be read (decoded = 0; note says why)",
+}
+
+
+def blank_record(frame: int, t_s: float, mode: str, note: str = "") -> dict[str, Any]:
+    """A record with NaN pose fields (a lost or unreadable frame)."""
+    nan = math.nan
+    return {"frame": int(frame), "t_s": float(t_s), "x_um": nan, "y_um": nan, "z_um": nan,
+            "alpha_rad": nan, "decoded": 0, "mode": mode, "sigma_xy_um": nan,
+            "sigma_z_um": nan, "time_ms": nan, "note": note}
+
+
+def format_value(value: Any) -> str:
+    """A CSV cell: floats with enough digits for nm over 10 cm, NaN as ``nan``."""
+    if isinstance(value, bool):
+        return str(int(value))
+    if isinstance(value, float):
+        if math.isnan(value):
+            return "nan"
+        return repr(round(value, 9))
+    return str(value)

@@ -1,0 +1,94 @@
+"""`run_tracking`: a source's frames through a tracker into sinks and a live stream."""
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Iterable, Sequence
+from typing import Any
+
+import numpy as np
+
+from holopose.track.records import blank_record
+from holopose.track.sources import Frame
+from holopose.track.tracker import Tracker
+
+__all__ = ["run_tracking"]
+
+
+def run_tracking(source: Iterable[Frame], tracker: Tracker, *, sinks: Sequence[Any] = (),
+                 publishers: Sequence[Any] = (), max_frames: int | None = None,
+                 progress: bool = True, total: int | None = None) -> dict[str, Any]:
+    """Track every frame of ``source``; write each pose to every sink and publisher.
+
+    Args:
+        source: frames (:class:`holopose.track.sources.Frame`), e.g. from ``open_source``.
+        tracker: the tracker (its set-up must match the frames).
+        sinks: objects with ``write(record)`` (CSV, JSON lines), written and flushed per frame.
+        publishers: objects with ``publish(record)`` (the live stream), which never block.
+        max_frames: stop after this many frames.
+        progress: show a progress bar with the tracking rate (frames/s).
+        total: number of frames for the progress bar (default ``len(source)`` if known).
+
+    A frame the source could not read, or one the tracker refuses (another size, NaN), gives
+    a record with mode "error" and a note, and the stream goes on.
+
+    Returns:
+        a summary: frames, counts per mode, tracking time per frame (median, ms, the tracker's
+        own work) and the wall-clock rate of the whole loop (frames/s, reading included).
+    """
+    from tqdm.auto import tqdm
+    if total is None:
+        try:
+            total = len(source)  # type: ignore[arg-type]
+        except TypeError:
+            total = None
+    if max_frames is not None:
+        total = min(total, max_frames) if total is not None else max_frames
+    bar = tqdm(total=total, unit="frame", desc="track", disable=not progress)
+    times: dict[str, list[float]] = {}
+    errors: list[str] = []
+    count = 0
+    t_start = time.perf_counter()
+    track_s = 0.0
+    try:
+        for frame in source:
+            if max_frames is not None and count >= max_frames:
+                break
+            if frame.image is None:
+                record = blank_record(frame.index, frame.t_s, "error", frame.error)
+                tracker.counts["error"] += 1
+                errors.append(frame.error)
+            else:
+                t0 = time.perf_counter()
+                try:
+                    pose = tracker.update(frame.image, index=frame.index, t_s=frame.t_s)
+                    record = pose.to_record()
+                    times.setdefault(pose.mode, []).append(pose.time_ms)
+                except (ValueError, TypeError) as exc:
+                    record = blank_record(frame.index, frame.t_s, "error", str(exc))
+                    tracker.counts["error"] += 1
+                    errors.append(str(exc))
+                track_s += time.perf_counter() - t0
+            for sink in sinks:
+                sink.write(record)
+            for pub in publishers:
+                pub.publish(record)
+            count += 1
+            bar.update(1)
+            if count % 10 == 0:
+                bar.set_postfix(tracked_fps=f"{count / max(track_s, 1e-9):.0f}",
+                                mode=record["mode"])
+    finally:
+        bar.close()
+    wall = time.perf_counter() - t_start
+    all_ms = [t for v in times.values() for t in v]
+    return {
+        "frames": count,
+        "counts": dict(tracker.counts),
+        "rereads_corrected": tracker.rereads_corrected,
+        "time_ms_median": {k: float(np.median(v)) for k, v in times.items()},
+        "time_ms_median_all": float(np.median(all_ms)) if all_ms else math.nan,
+        "tracker_fps": count / track_s if track_s > 0 else math.nan,
+        "wall_fps": count / wall if wall > 0 else math.nan,
+        "errors": errors[:20],
+    }
