@@ -104,3 +104,16 @@ def test_no_pattern_and_bad_input():
         LobeMeter(SETUP, (128, 128))
     with pytest.raises(TypeError, match="SetUp"):
         LobeMeter("default")
+
+
+def test_estimate_z_talbot_and_a_range_beyond_it():
+    pose = hp.Pose(x_um=30_000.0, y_um=30_000.0, z_um=-62.0, alpha_rad=1.1, beta_rad=-1e-3)
+    holo = hp.simulate_hologram(SETUP, pose, seed=9)
+    z = hp.estimate_z(holo, SETUP, method="talbot")
+    assert z.method == "talbot" and abs(z - pose.z_um) < 0.2 and z.spread_um < 0.1
+    # Beyond the Talbot span the classical sweep picks the branch first.
+    far = hp.Pose(x_um=30_000.0, y_um=30_000.0, z_um=215.0, alpha_rad=0.4)
+    holo = hp.simulate_hologram(SETUP, far, seed=10)
+    assert abs(hp.estimate_z(holo, SETUP, method="talbot") - 215.0) > 100   # aliased
+    z = hp.estimate_z(holo, SETUP, method="talbot", z_range_um=(-250.0, 250.0))
+    assert abs(z - 215.0) < 0.3

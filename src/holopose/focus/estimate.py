@@ -21,7 +21,8 @@ class ZEstimate(float):
         method: model name or "classical".
         time_ms: wall time of the estimate, ms.
         n_crops: crops combined (learned methods).
-        spread_um: median absolute deviation of the per-crop estimates, um.
+        spread_um: median absolute deviation of the per-crop estimates, um (talbot: the
+            1-sigma of Z from the lobes' noise).
         extrapolated: the estimate lies outside the model's training range.
         z_range_um: the model's training range (learned) or the search range (classical).
     """
@@ -79,7 +80,10 @@ def estimate_z(hologram: Any, setup: SetUp, *, method: str = "tinygedanken-1",
     Args:
         hologram: raw frame (H, W), H, W >= the model's crop (128).
         setup: the set-up (the classical method uses it; models were trained on one).
-        method: a shipped model name ("tinygedanken-1"), a model path, or "classical".
+        method: a shipped model name ("tinygedanken-1"), a model path, "classical" (refocus
+            sweep + criterion), or "talbot" (the Talbot phases of the pattern's lattice lobes in
+            the raw frame, :class:`holopose.pattern.lobes.LobeMeter`: absolute over
+            +-``z_span_um`` (about 180 um), any alpha; frames of at least 16 periods).
         crops: None (default) = the median over a ``grid`` x ``grid`` grid of crops covering
             the frame; 1 = the paper's protocol, one random crop; k = the median of k random
             crops. ``seed`` draws the random crops.
@@ -92,6 +96,8 @@ def estimate_z(hologram: Any, setup: SetUp, *, method: str = "tinygedanken-1",
     if not isinstance(setup, SetUp):
         raise TypeError(f"setup must be a holopose.SetUp, got {type(setup).__name__}")
     t0 = time.perf_counter()
+    if method == "talbot":
+        return _talbot_z(hologram, setup, z_range_um, t0)
     if method == "classical":
         from holopose.focus.search import autofocus
         rng = z_range_um or (-250.0, 250.0)
@@ -130,3 +136,20 @@ def estimate_z(hologram: Any, setup: SetUp, *, method: str = "tinygedanken-1",
                      n_crops=len(corners), spread_um=spread, extrapolated=extrapolated,
                      z_range_um=(lo, hi))
 
+
+
+def _talbot_z(hologram: Any, setup: SetUp, z_range_um: tuple[float, float] | None,
+              t0: float) -> ZEstimate:
+    from holopose.pattern.lobes import LobeMeter, z_span_um
+    img = as_real_image(hologram)
+    span = z_span_um(setup)
+    prior = None
+    if z_range_um is not None and max(abs(z_range_um[0]), abs(z_range_um[1])) > span:
+        from holopose.focus.search import autofocus
+        prior = autofocus(img, setup, z_range_um=z_range_um).z_um
+    res = LobeMeter(setup, tuple(img.shape)).measure(img, z_prior_um=prior)
+    if not res.found:
+        raise ValueError(f"no Talbot-phase Z: {res.reason}")
+    return ZEstimate(res.z_um, method="talbot", time_ms=(time.perf_counter() - t0) * 1e3,
+                     n_crops=0, spread_um=res.sigma_z_um, extrapolated=False,
+                     z_range_um=tuple(z_range_um) if z_range_um else (-span, span))

@@ -26,6 +26,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+import warnings
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
@@ -555,8 +556,12 @@ def _thumbnails(image: torch.Tensor, lat: Lattice, phase_sets: list[tuple[float,
         m_min, m_max = int(math.floor(p[:, 0].min())), int(math.ceil(p[:, 0].max()))
         n_min, n_max = int(math.floor(p[:, 1].min())), int(math.ceil(p[:, 1].max()))
         mm, nn = np.meshgrid(np.arange(m_min, m_max + 1), np.arange(n_min, n_max + 1))
-        base = np.stack([mm - phases[0] / (2 * math.pi), nn - phases[1] / (2 * math.pi)], -1)
-        pts = (base[None] + offsets[:, None, None, :]) @ inv.T + np.array([w // 2, h // 2])
+        # Lattice cycles -> pixels, written out per component: a stack of 2 x 2 products
+        # through matmul is several times slower for ~10^5 points.
+        b0 = (mm - phases[0] / (2 * math.pi))[None] + offsets[:, 0, None, None]
+        b1 = (nn - phases[1] / (2 * math.pi))[None] + offsets[:, 1, None, None]
+        pts = np.stack([b0 * inv[0, 0] + b1 * inv[0, 1] + w // 2,
+                        b0 * inv[1, 0] + b1 * inv[1, 1] + h // 2], -1)
         grids.append((pts.shape, m_min, n_min))
         pts_all.append(pts.reshape(-1, 2))
     flat = np.concatenate(pts_all)
@@ -617,22 +622,24 @@ VISIBLE_RUN = 4
 
 
 def _in_runs(flags: np.ndarray, candidates: np.ndarray, run: int) -> np.ndarray:
-    """``flags`` kept only where they belong to ``run`` or more consecutive True values among
-    the ``candidates`` rows (the others are skipped, not breaks)."""
+    """``flags`` (rows, or rows x lines) kept only where they belong to ``run`` or more
+    consecutive True values down the ``candidates`` rows (the others are skipped, not breaks)."""
     idx = np.flatnonzero(candidates)
     f = flags[idx].astype(np.int8)
-    keep = np.zeros(len(f), dtype=bool)
-    start = None
-    for k, v in enumerate(np.append(f, 0)):
-        if v and start is None:
-            start = k
-        elif not v and start is not None:
-            if k - start >= run:
-                keep[start:k] = True
-            start = None
-    out = np.zeros_like(flags, dtype=bool)
-    out[idx[keep]] = True
-    return out
+    flat = f.ndim == 1
+    f = f[:, None] if flat else f
+    edges = np.diff(np.pad(f, ((1, 1), (0, 0))), axis=0)      # (n + 1, lines)
+    # Column by column, in row order: starts and ends pair up.
+    s_col, s_row = np.nonzero(edges.T == 1)
+    e_col, e_row = np.nonzero(edges.T == -1)
+    long = (e_row - s_row) >= run
+    marks = np.zeros(edges.shape, dtype=np.int64)
+    np.add.at(marks, (s_row[long], s_col[long]), 1)
+    np.add.at(marks, (e_row[long], e_col[long]), -1)
+    keep = np.cumsum(marks, axis=0)[:-1] > 0
+    out = np.zeros((flags.shape[0], f.shape[1]), dtype=bool)
+    out[idx] = keep
+    return out[:, 0] if flat else out
 
 
 def _axis_bits(t: np.ndarray, offset_line: int, offset_cross: int, shift: int, direction: int,
@@ -662,41 +669,49 @@ def _axis_bits(t: np.ndarray, offset_line: int, offset_cross: int, shift: int, d
     if level - hole_level <= 0:
         return np.array([m0]), bits, 0
     visible_cut = hole_level + 0.5 * (level - hole_level)
-    confident = 0
+    # Each coding line with its neighbouring full line (fc) and reference line (rc); all
+    # lines are read at once, column by column.
+    lines, fcs, rcs = [], [], []
+    for k, col in enumerate(coding):
+        full = [c for c in (col - 1, col + 1) if 0 <= c < n_lines and res[c] == 2]
+        ref = [c for c in (col - 1, col + 1) if 0 <= c < n_lines and res[c] == 0]
+        if full and ref:
+            lines.append(k)
+            fcs.append(full[0])
+            rcs.append(ref[0])
+    if not lines:
+        return np.array([m0]), bits, 0
+    cols, fcs_a, rcs_a = coding[lines], np.array(fcs), np.array(rcs)
+    n_rows = t.shape[0]
+    # A row counts only where the dots on *both* sides of the line are seen: the full line's
+    # at that row and the reference line's at the adjacent always-present row, so that an
+    # occlusion edge running along the line cannot read as a 0 bit.
+    rows2 = np.flatnonzero(cross == 2)
     with np.errstate(invalid="ignore"):
-        for k, col in enumerate(coding):
-            full = [c for c in (col - 1, col + 1) if 0 <= c < n_lines and res[c] == 2]
-            ref = [c for c in (col - 1, col + 1) if 0 <= c < n_lines and res[c] == 0]
-            if not full or not ref:
-                continue
-            fc, rc = full[0], ref[0]
-            # A row counts only where the dots on *both* sides of the line are seen: the full
-            # line's at that row and the reference line's at the adjacent always-present row,
-            # so that an occlusion edge running along the line cannot read as a 0 bit.
-            ref_vis = np.zeros(t.shape[0], dtype=bool)
-            rows2 = np.flatnonzero(cross == 2)
-            seen2 = t[rows2, rc] > visible_cut
-            for shift_r in (-1, 0, 1):
-                idx = rows2 + shift_r
-                ok = (idx >= 0) & (idx < t.shape[0])
-                ref_vis[idx[ok]] |= seen2[ok]
-            vis = ((cross != 1) & np.isfinite(t[:, col]) & (t[:, fc] > visible_cut)
-                   & ref_vis)
-            vis = _in_runs(vis, cross != 1, VISIBLE_RUN)
-            if int(vis.sum()) < VISIBLE_RUN:
-                continue
-            hi = float(np.median(t[vis, fc]))
-            lo = hole_level
-            h = t[vis & (cross == 0), rc]
-            h = h[np.isfinite(h)]
-            if h.size:
-                lo = float(np.median(h))
-            scale = 0.5 * (hi - lo)
-            if scale <= 0.25 * (level - hole_level):
-                continue
-            b = float(np.clip((float(np.median(t[vis, col])) - 0.5 * (hi + lo)) / scale, -1, 1))
-            bits[k] = b
-            confident += abs(b) >= 0.5
+        seen2 = t[np.ix_(rows2, rcs_a)] > visible_cut
+        ref_vis = np.zeros((n_rows, len(lines)), dtype=bool)
+        for shift_r in (-1, 0, 1):
+            idx = rows2 + shift_r
+            ok = (idx >= 0) & (idx < n_rows)
+            ref_vis[idx[ok]] |= seen2[ok]
+        line_vals, full_vals, ref_vals = t[:, cols], t[:, fcs_a], t[:, rcs_a]
+        vis = ((cross != 1)[:, None] & np.isfinite(line_vals) & (full_vals > visible_cut)
+               & ref_vis)
+    vis = _in_runs(vis, cross != 1, VISIBLE_RUN)
+    usable = vis.sum(0) >= VISIBLE_RUN
+    nan = np.nan
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)   # all-NaN columns: unusable lines
+        hi = np.nanmedian(np.where(vis, full_vals, nan), axis=0)
+        holes = np.where(vis & (cross == 0)[:, None], ref_vals, nan)
+        lo = np.where(np.isfinite(holes).any(0), np.nanmedian(holes, axis=0), hole_level)
+        mid = np.nanmedian(np.where(vis, line_vals, nan), axis=0)
+    scale = 0.5 * (hi - lo)
+    good = usable & (scale > 0.25 * (level - hole_level))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        b = np.clip((mid - 0.5 * (hi + lo)) / scale, -1, 1)
+    bits[np.array(lines)[good]] = b[good]
+    confident = int((np.abs(b[good]) >= 0.5).sum())
     return np.array([m0]), bits, confident
 
 

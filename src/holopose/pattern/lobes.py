@@ -148,39 +148,42 @@ class LobeMeter:
         self.noise_probes = self._noise_probes()
 
     # ------------------------------------------------------------------ DFT machinery
-    def _dft(self, wimg: torch.Tensor, f: np.ndarray, moments: bool
-             ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
-        """Windowed DFT at K frequencies f (K, 2) = (fx, fy) cycles/px, phase at the centre.
+    def _dft(self, wimg: torch.Tensor, f: np.ndarray, plain: np.ndarray | None = None
+             ) -> tuple[np.ndarray, tuple[np.ndarray, ...], np.ndarray]:
+        """Windowed DFT of the frame, phase referenced to the centre pixel, in one product.
 
-        Returns A (K,) and, with ``moments``, the first and second moments (Mx, My, Mxx, Myy)
-        (K,) each: sums of the windowed frame times u, v, u^2, v^2 (px from the centre) and the
-        DFT kernel (complex128).
+        Args:
+            wimg: the windowed frame (H, W).
+            f: K frequencies (K, 2) = (fx, fy), cycles/px, with their moments.
+            plain: J more frequencies (J, 2) without moments.
+
+        Returns:
+            A (K,), the moments (Mx, My, Mxx, Myy) (K,) each -- sums of the windowed frame
+            times u, v, u^2, v^2 (px from the centre) and the DFT kernel -- and A at ``plain``
+            (J,) (complex128).
         """
-        fx = torch.from_numpy(np.ascontiguousarray(f[:, 0]))
-        fy = torch.from_numpy(np.ascontiguousarray(f[:, 1]))
+        plain = np.zeros((0, 2)) if plain is None else plain
+        k, j = len(f), len(plain)
+        allf = np.concatenate([f, plain])
+        fx = torch.from_numpy(np.ascontiguousarray(allf[:, 0]))
+        fy = torch.from_numpy(np.ascontiguousarray(allf[:, 1]))
         ax = (-2 * math.pi) * fx[:, None] * self.u[None, :]
         ay = (-2 * math.pi) * fy[:, None] * self.v[None, :]
         cx, sx = torch.cos(ax).float(), torch.sin(ax).float()
-        cols = [cx, sx]
-        if moments:
-            u, u2 = self.u32, self.u32 * self.u32
-            cols += [cx * u, sx * u, cx * u2, sx * u2]
-        basis = torch.cat(cols, 0).T.contiguous()          # (W, 2K or 6K)
-        rows = (wimg @ basis).double()                      # (H, 2K or 6K)
-        k = f.shape[0]
-        ey = torch.polar(torch.ones_like(ay), ay).T         # (H, K)
-
-        def part(n: int) -> torch.Tensor:
-            return torch.complex(rows[:, 2 * n * k:(2 * n + 1) * k],
-                                 rows[:, (2 * n + 1) * k:(2 * n + 2) * k])
-        r = part(0)
+        u, u2 = self.u32, self.u32 * self.u32
+        cols = [cx, sx, cx[:k] * u, sx[:k] * u, cx[:k] * u2, sx[:k] * u2]
+        rows = (wimg @ torch.cat(cols, 0).T.contiguous()).double()   # (H, 2(K+J) + 4K)
+        ey = torch.polar(torch.ones_like(ay), ay).T                    # (H, K+J)
+        n = k + j
+        r = torch.complex(rows[:, :n], rows[:, n:2 * n])
         a = (ey * r).sum(0).numpy()
-        if not moments:
-            return a, None
+        ru = torch.complex(rows[:, 2 * n:2 * n + k], rows[:, 2 * n + k:2 * n + 2 * k])
+        ruu = torch.complex(rows[:, 2 * n + 2 * k:2 * n + 3 * k], rows[:, 2 * n + 3 * k:])
         v = self.v[:, None]
-        ru, ruu = part(1), part(2)
-        return a, ((ey * ru).sum(0).numpy(), (ey * v * r).sum(0).numpy(),
-                   (ey * ruu).sum(0).numpy(), (ey * v * v * r).sum(0).numpy())
+        eyk, rk = ey[:, :k], r[:, :k]
+        moments = ((eyk * ru).sum(0).numpy(), (eyk * v * rk).sum(0).numpy(),
+                   (eyk * ruu).sum(0).numpy(), (eyk * v * v * rk).sum(0).numpy())
+        return a[:k], moments, a[k:]
 
     def _noise_probes(self) -> np.ndarray:
         """A few frequencies that hold no signal: far from DC's autocorrelation disc, from both
@@ -216,6 +219,22 @@ class LobeMeter:
         self._bin_fy = (rows.double() / h).reshape(-1, 1)
         self._bin_fx = (cols.double() / w).reshape(1, -1)
 
+    def _subbin(self, mag: torch.Tensor, r: int, c: int) -> np.ndarray:
+        """Sub-bin offset (fx, fy) of a peak, cycles/px: parabolas through log magnitudes."""
+        h, w = self.shape
+        out = np.zeros(2)
+        for axis, (n, size) in enumerate(((c, w), (r, h))):
+            lim = mag.shape[1 - axis]
+            if not 0 < n < lim - 1:
+                continue
+            trio = [float(mag[r, n + k]) if axis == 0 else float(mag[n + k, c]) for k in
+                    (-1, 0, 1)]
+            la, lb, lc = (math.log(max(t, 1e-30)) for t in trio)
+            den = la - 2 * lb + lc
+            if den < 0:
+                out[axis] = float(np.clip(0.5 * (la - lc) / den, -0.5, 0.5)) / size
+        return out
+
     def _search(self, wimg: torch.Tensor) -> tuple[np.ndarray, np.ndarray, np.ndarray] | str:
         """Integer-bin estimates of the DC (carrier + tilt) and the two lattice vectors."""
         if not hasattr(self, "_rows"):
@@ -228,19 +247,19 @@ class LobeMeter:
         zero = torch.zeros_like(mag)
         cols = mag.shape[1]
         r, c = divmod(int(torch.argmax(torch.where(rad <= 0.4 * g0, mag, zero))), cols)
-        dc = np.array([float(fx[0, c]), float(fy[r, 0])])
+        dc = np.array([float(fx[0, c]), float(fy[r, 0])]) + self._subbin(mag, r, c)
         dx, dy = (fx - dc[0]).expand_as(mag), (fy - dc[1]).expand_as(mag)
         rr = torch.sqrt(dx ** 2 + dy ** 2)
         masked = torch.where((rr >= 0.9 * g0) & (rr <= 1.1 * g0), mag, zero)
         r1, c1 = divmod(int(torch.argmax(masked)), cols)
-        v1 = np.array([float(dx[r1, c1]), float(dy[r1, c1])])
+        v1 = np.array([float(dx[r1, c1]), float(dy[r1, c1])]) + self._subbin(mag, r1, c1)
         a1 = math.atan2(v1[1], v1[0])
         dang = torch.remainder(torch.atan2(dy, dx) - a1 + math.pi / 2, math.pi) - math.pi / 2
         masked2 = torch.where(dang.abs() > math.radians(60), masked, zero)
         if float(masked2.max()) <= 0:
             return "no second lattice lobe"
         r2, c2 = divmod(int(torch.argmax(masked2)), cols)
-        v2 = np.array([float(dx[r2, c2]), float(dy[r2, c2])])
+        v2 = np.array([float(dx[r2, c2]), float(dy[r2, c2])]) + self._subbin(mag, r2, c2)
         if v1[0] * v2[1] - v1[1] * v2[0] < 0:
             v2 = -v2
         return dc, v1, v2
@@ -258,7 +277,8 @@ class LobeMeter:
             z_prior_um: Z expected (the previous frame's), um; it picks the Talbot branch. None
                 measures Z absolutely from the code-period lobes (over +-z_span_um).
             iterations: Newton steps on the frequencies (default: 1 with a guess, else the
-                meter's ``iterations``).
+                meter's ``iterations``, more until they converge). Each costs one matrix
+                product; the phases are then moved to the fitted frequencies to first order.
             code_lobes: use the code-period lobes (default: only when there is no Z prior).
         """
         t0 = time.perf_counter()
@@ -286,11 +306,15 @@ class LobeMeter:
         use_code = (z_prior_um is None) if code_lobes is None else bool(code_lobes)
 
         fine = np.array(((0, 0),) + FINE_ORDERS, dtype=np.float64)
+        code = np.array(CODE_ORDERS) if use_code else np.zeros((0, 2))
         it = 0
         while it < steps:
             it += 1
             f = self.carrier + tilt + fine[:, :1] * g1 + fine[:, 1:] * g2
-            a, (mx, my, mxx, myy) = self._dft(wimg, f, True)
+            # A tracked frame (one step) gets everything from this one product; a search
+            # evaluates the code lobes and the noise once, after it has converged.
+            plain = self.noise_probes if lattice is not None and not len(code) else None
+            a, (mx, my, mxx, myy), a_plain = self._dft(wimg, f, plain)
             # Newton on the phase of the lobe: Im(M/A) = 2 pi delta var, var the lobe's own
             # spatial variance (window times illumination times pattern), not the window's.
             cx, cy = mx / a, my / a
@@ -298,19 +322,31 @@ class LobeMeter:
             var = np.clip(var, 0.05 * np.array(self.m2), 2 * np.array(self.m2))
             step = np.stack([cx.imag, cy.imag], 1) / (2 * np.pi * var)
             step = np.clip(step, -2e-3, 2e-3)
-            weight = np.abs(a) ** 2
-            g1, g2, dc = self._fit_lattice(f + step, fine, weight)
+            before = np.concatenate([g1, g2, tilt])
+            g1, g2, dc = self._fit_lattice(f + step, fine, np.abs(a) ** 2)
             tilt = dc - self.carrier
-            # From a search (bin accuracy) go on until the steps are negligible.
+            # From a search go on until the lattice stops moving. (Each lobe's own peak sits
+            # a little off the lattice -- the code, the envelope -- so the per-lobe steps
+            # do not vanish; the fitted lattice does converge.)
+            change = float(np.abs(np.concatenate([g1, g2, tilt]) - before).max())
             if lattice is None and it == steps and steps < 2 * self.iterations \
-                    and float(np.abs(step).max()) > 2e-6:
+                    and change > 1e-6:
                 steps += 1
-        orders = fine if not use_code else np.concatenate([fine, np.array(CODE_ORDERS)])
-        f = self.carrier + tilt + orders[:, :1] * g1 + orders[:, 1:] * g2
-        probes = len(self.noise_probes)
-        a, _ = self._dft(wimg, np.concatenate([f, self.noise_probes]), False)
-        a, noise = a[:len(f)], (float(np.sqrt(np.mean(np.abs(a[len(f):]) ** 2))) if probes
-                                else math.nan)
+        # The fine lobes at the fitted lattice, to first order from the moments (the step is
+        # a small fraction of a bin): A(f + d) = A(f) - 2 pi i (Mx dx + My dy).
+        f_new = self.carrier + tilt + fine[:, :1] * g1 + fine[:, 1:] * g2
+        d = f_new - f
+        a = a - 2j * np.pi * (mx * d[:, 0] + my * d[:, 1])
+        f = f_new
+        fc = self.carrier + tilt + code[:, :1] * g1 + code[:, 1:] * g2
+        if not len(a_plain):
+            _, _, a_plain = self._dft(wimg, np.zeros((0, 2)),
+                                      np.concatenate([fc, self.noise_probes]))
+        orders = np.concatenate([fine, code])
+        a = np.concatenate([a, a_plain[:len(code)]])
+        f = np.concatenate([f, fc])
+        probes = a_plain[len(code):]
+        noise = float(np.sqrt(np.mean(np.abs(probes) ** 2))) if len(probes) else math.nan
         mag = np.abs(a)
         snr = mag / noise if math.isfinite(noise) and noise > 0 else np.full_like(mag, np.inf)
         fund_snr = float(snr[1:5].min())
