@@ -76,3 +76,28 @@ def error_summary(xy_nm: list[list[float]], alpha_urad: list[float]) -> dict[str
             "xy_max_nm": float(np.abs(e).max()) if e.size else None,
             "alpha_rms_urad": float(np.sqrt((a ** 2).mean())) if a.size else None,
             "alpha_max_urad": float(np.abs(a).max()) if a.size else None}
+
+
+def case_parser(*, seed: int, out: str, threads: int):
+    """The arguments every hologram-case benchmark takes: --n, --seed, --out, --threads."""
+    import argparse
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--n", type=int, default=200)
+    ap.add_argument("--seed", type=int, default=seed)
+    ap.add_argument("--out", type=Path, default=Path(out))
+    ap.add_argument("--threads", type=int, default=threads)
+    return ap
+
+
+def run_cases(args, setup, fields: list[str], comment: str, measure) -> None:
+    """``measure(row, pose, camera_seed)`` for each random hologram case, one flushed CSV row
+    each (``row`` holds the case's leading columns; ``measure`` fills in the rest). Resumes."""
+    from tqdm.auto import tqdm
+    fh, w, done = open_log(args.out, fields, comment)
+    for k, pose, seed in tqdm(random_hologram_cases(setup, args.n, args.seed, done),
+                              total=args.n - done, unit="holo"):
+        row = pose_row(k, pose)
+        measure(row, pose, seed)
+        w.writerow(row)
+        fh.flush()
+    fh.close()

@@ -11,27 +11,19 @@ max errors.
 """
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
 
 import numpy as np
 import torch
-from _records import (POSE_COLUMNS, error_summary, open_log, pose_errors, pose_row,
-                      random_hologram_cases, read_rows)
+from _records import (POSE_COLUMNS, case_parser, error_summary, pose_errors, read_rows,
+                      run_cases)
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--n", type=int, default=200)
-    ap.add_argument("--seed", type=int, default=7)
-    ap.add_argument("--out", type=Path, default=Path("runs/xy-accuracy.csv"))
-    ap.add_argument("--threads", type=int, default=1)
-    args = ap.parse_args(argv)
+    args = case_parser(seed=7, out="runs/xy-accuracy.csv", threads=1).parse_args(argv)
     torch.set_num_threads(args.threads)
-    from tqdm.auto import tqdm
-
     from holopose.optics import reconstruct
     from holopose.optics.setup import SetUp
     from holopose.pattern import decode_pattern
@@ -42,11 +34,8 @@ def main(argv: list[str] | None = None) -> int:
     p, bits = setup.pattern.period_um, setup.pattern.code_bits
     fields = ["k", *POSE_COLUMNS, "holo_decoded", "holo_err_x_nm", "holo_err_y_nm", "holo_err_alpha_urad",
               "img_decoded", "img_err_x_nm", "img_err_y_nm", "img_err_alpha_urad"]
-    fh, w, done = open_log(args.out, fields, f"xy_accuracy seed={args.seed} units: um, rad, "
-                           "nm, urad")
-    for k, pose, seed in tqdm(random_hologram_cases(setup, args.n, args.seed, done),
-                              total=args.n - done, unit="holo"):
-        row = pose_row(k, pose)
+
+    def measure(row: dict, pose, seed: int) -> None:
         holo = simulate_hologram(setup, pose, seed=seed)
         field = reconstruct(holo, setup, pose.z_um, carrier_cpp=setup.carrier_cpp)
         view = render_view(setup, pose.replace(z_um=0.0), 1024, rng=np.random.default_rng(seed))
@@ -55,9 +44,9 @@ def main(argv: list[str] | None = None) -> int:
             row[f"{tag}_decoded"] = int(r.decoded)
             (row[f"{tag}_err_x_nm"], row[f"{tag}_err_y_nm"],
              row[f"{tag}_err_alpha_urad"]) = pose_errors(r, pose)
-        w.writerow(row)
-        fh.flush()
-    fh.close()
+
+    run_cases(args, setup, fields, f"xy_accuracy seed={args.seed} units: um, rad, nm, urad",
+              measure)
     print(json.dumps(summarise(args.out), indent=1))
     return 0
 

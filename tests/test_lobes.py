@@ -117,3 +117,16 @@ def test_estimate_z_talbot_and_a_range_beyond_it():
     assert abs(hp.estimate_z(holo, SETUP, method="talbot") - 215.0) > 100   # aliased
     z = hp.estimate_z(holo, SETUP, method="talbot", z_range_um=(-250.0, 250.0))
     assert abs(z - 215.0) < 0.3
+
+
+def test_evaluate_talbot_on_a_dataset(tmp_path):
+    from holopose.models.evaluate import evaluate_models
+    from holopose.simulate.dataset import DatasetSpec, write_dataset
+    small = SETUP.replace(shape=(512, 512))
+    path = write_dataset(tmp_path / "t.h5", small, DatasetSpec(3, (-60.0, 60.0), seed=4),
+                         progress=False)
+    res = evaluate_models(path, ["talbot"], out=tmp_path / "eval", progress=False)
+    r = res["models"]["talbot"]
+    assert r["failed"] == 0 and r["default"]["max_um"] < 0.3
+    assert r["one_crop"]["mae_um"] is None and "n/a" in res["table"]
+    assert (tmp_path / "eval" / "fig3.png").exists()

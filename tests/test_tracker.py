@@ -136,3 +136,18 @@ def test_cli_pose_and_track(tmp_path):
     lines = (tmp_path / "m.jsonl").read_text().splitlines()
     assert json.loads(lines[0])["format"] == hp.track.FORMAT and len(lines) == 4
     assert json.loads(lines[3])["mode"] == "lost"
+
+
+def test_a_corrupt_or_odd_frame_is_reported_and_skipped(tmp_path):
+    from holopose.track import Frame
+    poses = lissajous_poses(200)[:4]
+    images = _frames(SMALL, poses, seed=60)
+    frames = [Frame(0, 0.0, images[0], ""), Frame(1, 0.04, None, "frame 1: bad TIFF page"),
+              Frame(2, 0.08, images[1][:512, :512], ""), Frame(3, 0.12, images[2], ""),
+              Frame(4, 0.16, images[3], "")]
+    with CsvSink(tmp_path / "p.csv") as sink:
+        summary = run_tracking(frames, Tracker(SMALL), sinks=[sink], progress=False)
+    table = read_poses(tmp_path / "p.csv")
+    assert list(table["mode"][:3]) == ["acquire", "error", "error"]
+    assert "bad TIFF page" in table["note"][1] and "512 x 512" in table["note"][2]
+    assert table["decoded"][[0, 3, 4]].all() and summary["counts"]["error"] == 2

@@ -497,7 +497,8 @@ def train_xy_cmd(out: str, holograms: int, steps: int, batch_size: int, crop: in
 @cli.command()
 @click.argument("dataset", type=click.Path(dir_okay=False))
 @click.option("--model", "models", multiple=True, default=["tinygedanken-1"],
-              show_default=True, help="Model name/path (repeat for a table).")
+              show_default=True,
+              help="Model name/path, or talbot (lattice lobes, full frame); repeat for a table.")
 @click.option("--out", type=click.Path(file_okay=False), default=None,
               help="Folder for errors.csv, fig3.png, table1.md.")
 @click.option("--limit", type=int, default=None, help="Only the first N holograms.")

@@ -32,6 +32,11 @@ def evaluate_models(dataset: str | os.PathLike[str], models: list[str], *,
 
     Two protocols per hologram: "one-crop" (the paper's: one random 128 x 128 crop, seeded by
     (seed, row)) and "default" (the median over a grid x grid grid of crops).
+
+    ``models`` may also name "talbot": the Talbot phases of the lattice lobes
+    (:class:`holopose.pattern.lobes.LobeMeter`) on the whole frame, with the dataset's set-up.
+    It needs at least 16 periods, so it has no one-crop figure (NaN); its "default" is the
+    full frame.
     """
     with h5py.File(dataset, "r") as f:
         done = f["done"][:] if "done" in f else np.ones(len(f["poses"]), bool)
@@ -47,6 +52,17 @@ def evaluate_models(dataset: str | os.PathLike[str], models: list[str], *,
                                "models": {}}
     per_holo: dict[str, dict[str, np.ndarray]] = {}
     for name in models:
+        if name == "talbot":
+            z = _talbot(dataset, frames, progress)
+            nan = np.full(len(rows), np.nan)
+            per_holo[name] = {"one": nan, "default": z}
+            ok = np.isfinite(z)
+            results["models"][name] = {"arch": "talbot (lattice lobes, full frame)",
+                                       "z_range_um": None,
+                                       "one_crop": dict.fromkeys(error_stats(z_true), None),
+                                       "default": error_stats((z - z_true)[ok]),
+                                       "default_crops": 0, "failed": int((~ok).sum())}
+            continue
         model = load_model(name)
         size = model.input_size
         one, multi = np.empty(len(rows)), np.empty(len(rows))
@@ -68,14 +84,31 @@ def evaluate_models(dataset: str | os.PathLike[str], models: list[str], *,
                                    "default_crops": len(corners_grid)}
     lines = ["| model | one-crop MAE (nm) | one-crop max (nm) | default MAE (nm) | "
              "default max (nm) |", "| --- | --- | --- | --- | --- |"]
+    def nm(v: float | None) -> str:
+        return "n/a" if v is None else f"{v * 1e3:.0f}"
     for name, r in results["models"].items():
-        lines.append(f"| {name} | {r['one_crop']['mae_um'] * 1e3:.0f} | "
-                     f"{r['one_crop']['max_um'] * 1e3:.0f} | {r['default']['mae_um'] * 1e3:.0f} "
-                     f"| {r['default']['max_um'] * 1e3:.0f} |")
+        lines.append(f"| {name} | {nm(r['one_crop']['mae_um'])} | "
+                     f"{nm(r['one_crop']['max_um'])} | {nm(r['default']['mae_um'])} "
+                     f"| {nm(r['default']['max_um'])} |")
     results["table"] = "\n".join(lines)
     if out is not None:
         _write_outputs(Path(out), rows, z_true, per_holo, results)
     return results
+
+
+def _talbot(dataset: str | os.PathLike[str], frames: np.ndarray, progress: bool) -> np.ndarray:
+    from tqdm.auto import tqdm
+
+    from holopose.optics.setup import SetUp
+    from holopose.pattern.lobes import LobeMeter
+    with h5py.File(dataset, "r") as f:
+        setup = SetUp.from_dict(json.loads(f.attrs["setup"]))
+    meter = LobeMeter(setup, tuple(frames.shape[-2:]))
+    z = np.empty(len(frames))
+    for k in tqdm(range(len(frames)), desc="talbot", unit="holo", disable=not progress):
+        res = meter.measure(frames[k])
+        z[k] = res.z_um if res.found else np.nan
+    return z
 
 
 def _write_outputs(out: Path, rows: np.ndarray, z_true: np.ndarray,
@@ -103,11 +136,13 @@ def _write_outputs(out: Path, rows: np.ndarray, z_true: np.ndarray,
     fig, axes = plt.subplots(1, len(per_holo), figsize=(6 * len(per_holo), 3.6), squeeze=False)
     for ax, (name, pred) in zip(axes[0], per_holo.items()):
         r = results["models"][name]
-        ax.plot(z_true, np.abs(pred["one"] - z_true), ".", ms=2, alpha=0.6,
-                label=f"one crop: MAE {r['one_crop']['mae_um'] * 1e3:.0f} nm, max "
-                      f"{r['one_crop']['max_um'] * 1e3:.0f} nm")
+        if r["one_crop"]["mae_um"] is not None:
+            ax.plot(z_true, np.abs(pred["one"] - z_true), ".", ms=2, alpha=0.6,
+                    label=f"one crop: MAE {r['one_crop']['mae_um'] * 1e3:.0f} nm, max "
+                          f"{r['one_crop']['max_um'] * 1e3:.0f} nm")
+        what = f"{r['default_crops']} crops" if r["default_crops"] else "full frame"
         ax.plot(z_true, np.abs(pred["default"] - z_true), ".", ms=2, alpha=0.6,
-                label=f"{r['default_crops']} crops: MAE {r['default']['mae_um'] * 1e3:.0f} nm, "
+                label=f"{what}: MAE {r['default']['mae_um'] * 1e3:.0f} nm, "
                       f"max {r['default']['max_um'] * 1e3:.0f} nm")
         ax.set_xlabel("Z label (um)")
         ax.set_ylabel("|error| (um)")

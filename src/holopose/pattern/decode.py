@@ -53,6 +53,8 @@ class Lattice:
     (g1 x g2 > 0 with rows downwards), as pattern x and y are. Which lobe is pattern x, and its
     sign, is what the code reading tells (4 rotations). ``sigma_phase`` (rad) and
     ``sigma_angle`` (rad) are 1-sigma uncertainties from the plane fits' residuals.
+    ``dot_phase`` says that the phases are those of the dot centres modulo 2 pi (as the lobes of
+    the raw hologram give them), not modulo pi as a contrast image's lobes do.
     """
 
     found: bool
@@ -63,6 +65,7 @@ class Lattice:
     reason: str = ""
     sigma_phase: tuple[float, float] = (float("nan"), float("nan"))
     sigma_angle: tuple[float, float] = (float("nan"), float("nan"))
+    dot_phase: bool = False
 
     @property
     def period_px(self) -> float:
@@ -876,10 +879,18 @@ def decode_pattern(image_or_field: Any, *, period_um: float, code_bits: int,
 
     # Both polarities: dots brighter or darker than the background. A dark-dot image puts the
     # lobes' phase 0 between the dots; the other hypothesis shifts it by half a period.
-    phase_sets = [lat.phase, tuple(math.remainder(p + math.pi, 2 * math.pi) for p in lat.phase)]
+    if lat.dot_phase:
+        # The phases are the dots' centres (known modulo 2 pi): only the sign of the contrast
+        # is open, and the dark-dot thumbnail is the bright one negated.
+        phase_sets = [lat.phase, lat.phase]
+        (t1, m1, n1), = _thumbnails(img, lat, [lat.phase], [1])
+        thumbs = [(t1, m1, n1), (-t1, m1, n1)]
+    else:
+        phase_sets = [lat.phase,
+                      tuple(math.remainder(p + math.pi, 2 * math.pi) for p in lat.phase)]
+        thumbs = _thumbnails(img, lat, phase_sets, [1, -1])
     candidates = []
-    for polarity, ph, (t, m_min, n_min) in zip((1, -1), phase_sets,
-                                                _thumbnails(img, lat, phase_sets, [1, -1])):
+    for polarity, ph, (t, m_min, n_min) in zip((1, -1), phase_sets, thumbs):
         orient = _orient(t, m_min, n_min)
         candidates.append((orient["score"] if orient["ok"] else -1.0, polarity, ph, t, m_min,
                            n_min, orient))

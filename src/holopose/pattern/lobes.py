@@ -276,9 +276,10 @@ class LobeMeter:
                 the labelling of g1 and g2. None searches the spectrum (one FFT).
             z_prior_um: Z expected (the previous frame's), um; it picks the Talbot branch. None
                 measures Z absolutely from the code-period lobes (over +-z_span_um).
-            iterations: Newton steps on the frequencies (default: 1 with a guess, else the
-                meter's ``iterations``, more until they converge). Each costs one matrix
-                product; the phases are then moved to the fitted frequencies to first order.
+            iterations: Newton steps on the frequencies, at least 1 (default: 1 with a guess,
+                else the meter's ``iterations``, more until the lattice converges). Each costs
+                one matrix product; the phases are then moved to the fitted frequencies to
+                first order.
             code_lobes: use the code-period lobes (default: only when there is no Z prior).
         """
         t0 = time.perf_counter()
@@ -304,6 +305,7 @@ class LobeMeter:
             g1, g2, tilt = (np.asarray(x, dtype=np.float64) for x in lattice)
             steps = 1 if iterations is None else iterations
         use_code = (z_prior_um is None) if code_lobes is None else bool(code_lobes)
+        steps = max(1, int(steps))   # one product is needed for the phases anyway
 
         fine = np.array(((0, 0),) + FINE_ORDERS, dtype=np.float64)
         code = np.array(CODE_ORDERS) if use_code else np.zeros((0, 2))

@@ -145,7 +145,7 @@ class AbsoluteMeter:
         sig_f = [s / (2 * math.pi * m2) for s in lm.sigma_theta]
         sig_angle = tuple(sf / math.hypot(*g) for sf, g in zip(sig_f, lm.g))
         lattice = Lattice(True, g_small, lm.theta, (lm.snr, lm.snr),
-                          sigma_phase=lm.sigma_theta, sigma_angle=sig_angle)
+                          sigma_phase=lm.sigma_theta, sigma_angle=sig_angle, dot_phase=True)
         res = decode_pattern(field, period_um=p.period_um, code_bits=p.code_bits,
                              pixel_um=self.focus.pixel_um, lattice=lattice)
         times["decode"] = (time.perf_counter() - t1) * 1e3
