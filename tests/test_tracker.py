@@ -151,3 +151,14 @@ def test_a_corrupt_or_odd_frame_is_reported_and_skipped(tmp_path):
     assert list(table["mode"][:3]) == ["acquire", "error", "error"]
     assert "bad TIFF page" in table["note"][1] and "512 x 512" in table["note"][2]
     assert table["decoded"][[0, 3, 4]].all() and summary["counts"]["error"] == 2
+
+
+def test_fast_jumps_are_measured_absolutely():
+    """Four frames per Lissajous loop: 20 um and 40 um jumps between frames. The tracker must
+    not trust its prediction (a period or a Talbot branch away) and measures every frame."""
+    poses = lissajous_poses(4)
+    tracker = Tracker(SMALL)
+    out = [tracker.update(f) for f in _frames(SMALL, poses, seed=70)]
+    assert [r.mode for r in out] == ["acquire"] * 4
+    assert all(abs(r.x_um - p.x_um) < 0.02 and abs(r.z_um - p.z_um) < 0.3
+               for r, p in zip(out, poses))

@@ -81,7 +81,8 @@ def _latency(fn, repeats: int, warmup: int = 5, budget_s: float = 20.0) -> float
 def bench_z(models: list[str], *, repeats: int = 50, device: str = "cpu", onnx: bool = True,
             compile: bool = True, batch: int = 64) -> dict[str, Any]:
     """Paper Table 2 side by side: batch-1 latency and batched throughput per architecture
-    (eager, torch.compile, ONNX Runtime), plus the classical autofocus on one hologram.
+    (eager, torch.compile, ONNX Runtime), plus the classical autofocus and the Talbot-phase Z
+    on one hologram.
 
     Untrained networks are timed (speed does not depend on the weights). Times in ms.
     """
@@ -139,6 +140,11 @@ def bench_z(models: list[str], *, repeats: int = 50, device: str = "cpu", onnx: 
     t0 = time.perf_counter()
     res = autofocus(holo, setup, z_range_um=(-250.0, 250.0))
     classical_ms = (time.perf_counter() - t0) * 1e3
+    # The Talbot-phase Z of the same frame (no network; the grids are built once, as a tracker
+    # or a repeated measurement would).
+    from holopose.pattern.lobes import LobeMeter
+    meter = LobeMeter(setup)
+    talbot_ms = 1e3 * _latency(lambda: meter.measure(holo), max(5, repeats // 2), warmup=2)
     lines = ["| model | input | parameters | eager batch-1 (ms) | compile batch-1 (ms) | "
              "ONNX Runtime batch-1 (ms) | eager throughput (crops/s) | x faster than "
              "classical |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]
@@ -148,10 +154,13 @@ def bench_z(models: list[str], *, repeats: int = 50, device: str = "cpu", onnx: 
                      f"{r['eager_ms']:.2f} | {r.get('compile_ms', float('nan')):.2f} | "
                      f"{r.get('onnx_ms', float('nan')):.2f} | "
                      f"{r['eager_throughput_per_s']:.0f} | {classical_ms / best:.0f} |")
+    lines.append(f"| talbot (lattice lobes, +-180 um, not learned) | 1024 | - | "
+                 f"{talbot_ms:.2f} | - | - | - | {classical_ms / talbot_ms:.0f} |")
     lines.append(f"| classical autofocus (+-250 um, {res.evaluations} planes) | 1024 | - | "
                  f"{classical_ms:.0f} | - | - | - | 1 |")
     return {"benchmark": "z", "device": device, "threads": torch.get_num_threads(),
-            "rows": rows, "classical_ms": classical_ms, "classical_evaluations":
+            "rows": rows, "classical_ms": classical_ms, "talbot_ms": talbot_ms,
+            "classical_evaluations":
             res.evaluations, "table": "\n".join(lines), "torch": torch.__version__}
 
 

@@ -276,7 +276,15 @@ class Tracker:
     def _acquire(self, img: Any, index: int, t_s: float, t0: float, z_prior: float | None,
                  note: str) -> TrackedPose:
         meter = self.meter
+        # Inside the Talbot span the code-period lobes give Z absolutely: a predicted Z is
+        # used only near or beyond its edge (a wrong prediction must not pick a wrong branch),
+        # and a failed reading with a prior is tried again without it.
+        if z_prior is not None and abs(z_prior) < 0.8 * meter.z_span_um \
+                and z_prior != self.z_prior_um:
+            z_prior = None
         res = meter.measure(img, z_prior_um=z_prior)
+        if not res.decoded and z_prior is not None and res.lobes.found:
+            res = meter.measure(img)
         if not res.decoded:
             self._history = []
             lost_note = res.reason if not note else f"{note}; {res.reason}"
