@@ -19,7 +19,6 @@ Markdown. The seed must differ from the model's training seeds (11 and 1011 by d
 """
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
@@ -27,27 +26,21 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from _records import (POSE_COLUMNS, error_summary, open_log, pose_errors, pose_row,
-                      random_hologram_cases, read_rows)
+from _records import (POSE_COLUMNS, case_parser, error_summary, pose_errors, read_rows,
+                      run_cases)
 
 METHODS = ("classical_truez", "classical_af", "learned")
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser()
+    ap = case_parser(seed=21, out="runs/xy-learned.csv", threads=1)
     ap.add_argument("--model", default="xynet-1")
-    ap.add_argument("--n", type=int, default=200)
-    ap.add_argument("--seed", type=int, default=21)
-    ap.add_argument("--out", type=Path, default=Path("runs/xy-learned.csv"))
-    ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--summary-only", action="store_true", help="Summarise an existing CSV.")
     args = ap.parse_args(argv)
     if args.summary_only:
         print_summary(args.out)
         return 0
     torch.set_num_threads(args.threads)
-    from tqdm.auto import tqdm
-
     from holopose.focus import estimate_z
     from holopose.models.xynet import load_xy_model
     from holopose.optics import reconstruct
@@ -69,15 +62,12 @@ def main(argv: list[str] | None = None) -> int:
         fields += [f"{m}_decoded", f"{m}_reason", f"{m}_err_x_nm", f"{m}_err_y_nm",
                    f"{m}_err_alpha_urad", f"{m}_ms"]
     fields += ["thumb_cells", "thumb_wrong"]
-    fh, w, done = open_log(args.out, fields, f"xy_learned model={args.model} seed={args.seed} "
-                           "units: um, rad, nm, urad, ms")
-    for k, pose, seed in tqdm(random_hologram_cases(setup, args.n, args.seed, done),
-                              total=args.n - done, unit="holo"):
+
+    def measure(row: dict, pose, seed: int) -> None:
         holo = simulate_hologram(setup, pose, seed=seed)
         r0, c0, h, wd = window
         win = holo[r0:r0 + h, c0:c0 + wd]
         truth = truth_for_window(setup, pose, window)
-        row = pose_row(k, pose)
         results = {}
         for m in METHODS:
             t0 = time.perf_counter()
@@ -107,9 +97,9 @@ def main(argv: list[str] | None = None) -> int:
             truth_bits = dot_present(ii, jj, bits).astype(bool)
             row["thumb_cells"] = int(seen.sum())
             row["thumb_wrong"] = int(((thumb > 0.5) != truth_bits)[seen].sum())
-        w.writerow(row)
-        fh.flush()
-    fh.close()
+
+    run_cases(args, setup, fields, f"xy_learned model={args.model} seed={args.seed} "
+              "units: um, rad, nm, urad, ms", measure)
     print_summary(args.out)
     return 0
 

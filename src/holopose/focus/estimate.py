@@ -138,15 +138,24 @@ def estimate_z(hologram: Any, setup: SetUp, *, method: str = "tinygedanken-1",
 
 
 
+def talbot_prior_um(hologram: Any, setup: SetUp,
+                    z_range_um: tuple[float, float] | None) -> float | None:
+    """The coarse Z (um) that picks the Talbot branch when ``z_range_um`` reaches beyond the
+    span the code-period lobes resolve (:func:`holopose.pattern.lobes.z_span_um`): the classical
+    autofocus over that range. None when the range lies inside the span (or is None)."""
+    from holopose.pattern.lobes import z_span_um
+    if z_range_um is None or max(abs(z_range_um[0]), abs(z_range_um[1])) <= z_span_um(setup):
+        return None
+    from holopose.focus.search import autofocus
+    return float(autofocus(hologram, setup, z_range_um=z_range_um).z_um)
+
+
 def _talbot_z(hologram: Any, setup: SetUp, z_range_um: tuple[float, float] | None,
               t0: float) -> ZEstimate:
     from holopose.pattern.lobes import LobeMeter, z_span_um
     img = as_real_image(hologram)
     span = z_span_um(setup)
-    prior = None
-    if z_range_um is not None and max(abs(z_range_um[0]), abs(z_range_um[1])) > span:
-        from holopose.focus.search import autofocus
-        prior = autofocus(img, setup, z_range_um=z_range_um).z_um
+    prior = talbot_prior_um(img, setup, z_range_um)
     res = LobeMeter(setup, tuple(img.shape)).measure(img, z_prior_um=prior)
     if not res.found:
         raise ValueError(f"no Talbot-phase Z: {res.reason}")

@@ -15,6 +15,7 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from holopose.focus import estimate_z
+from holopose.focus.estimate import talbot_prior_um
 from holopose.optics import reconstruct
 from holopose.optics.setup import SetUp
 from holopose.pattern.decode import PatternPose, decode_pattern
@@ -163,10 +164,10 @@ def _measure_talbot(hologram: Any, setup: SetUp, z_range_um: tuple[float, float]
     from holopose.pose.spectral import AbsoluteMeter
     img = as_real_image(hologram)
     meter = AbsoluteMeter(setup, tuple(img.shape))
-    prior, fallback, times = None, "", {}
-    if z_range_um is not None and max(abs(z_range_um[0]), abs(z_range_um[1])) > meter.z_span_um:
-        t0 = time.perf_counter()
-        prior = float(estimate_z(img, setup, method="classical", z_range_um=z_range_um))
+    fallback, times = "", {}
+    t0 = time.perf_counter()
+    prior = talbot_prior_um(img, setup, z_range_um)
+    if prior is not None:
         times["z_prior"] = (time.perf_counter() - t0) * 1e3
         fallback = (f"coarse Z from the classical autofocus: the range {z_range_um} exceeds "
                     f"the Talbot range +-{meter.z_span_um:.0f} um")

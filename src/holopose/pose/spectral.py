@@ -44,7 +44,6 @@ class AbsoluteResult:
         pattern: the decoder's result.
         axes: (g_x, g_y, tilt): the lattice vectors along pattern +x and +y and the tilt,
             cycles/px of the frame (None unless decoded): the tracker's next guess.
-        constant: K of the lobes (:attr:`LobeMeasurement.constant_rad`), rad.
         phase_offsets: 2 pi X / P minus the lobes' fine phase along g_x (and likewise for Y),
             rad: 0, or pi when the code reading found the dots darker than the background;
             the tracker adds it to later frames' phases.
@@ -61,7 +60,6 @@ class AbsoluteResult:
     lobes: LobeMeasurement
     pattern: PatternPose | None
     axes: tuple[np.ndarray, np.ndarray, np.ndarray] | None
-    constant: float | None
     times_ms: dict[str, float]
     phase_offsets: tuple[float, float] | None = None
 
@@ -112,10 +110,7 @@ class AbsoluteMeter:
         """
         t0 = time.perf_counter()
         p = self.setup.pattern
-        holo = as_real_image(hologram)
-        if tuple(holo.shape) != self.shape:
-            raise ValueError(f"the frame is {holo.shape[0]} x {holo.shape[1]} px, this meter "
-                             f"measures {self.shape[0]} x {self.shape[1]} px frames")
+        holo = as_real_image(hologram)   # its shape is checked by the lobes and the field
         times: dict[str, float] = {}
         nan = math.nan
         lm = lobes if lobes is not None else self.lobes._measure(holo, t0, None, z_prior_um,
@@ -123,13 +118,12 @@ class AbsoluteMeter:
         times["lobes"] = 0.0 if lobes is not None else lm.seconds * 1e3
 
         def result(decoded: bool, reason: str, res: PatternPose | None = None,
-                   axes: Any = None, constant: Any = None,
-                   offsets: Any = None) -> AbsoluteResult:
+                   axes: Any = None, offsets: Any = None) -> AbsoluteResult:
             times["total"] = (time.perf_counter() - t0) * 1e3
             ok = decoded and res is not None
             return AbsoluteResult(res.x_um if ok else nan, res.y_um if ok else nan,
                                   lm.z_um, res.alpha_rad if ok else nan, decoded, reason,
-                                  lm.sigma_z_um, lm, res, axes, constant, times, offsets)
+                                  lm.sigma_z_um, lm, res, axes, times, offsets)
 
         if not lm.found:
             return result(False, lm.reason)
@@ -156,5 +150,4 @@ class AbsoluteMeter:
         two_pi_over_p = 2 * math.pi / p.period_um
         offsets = (math.remainder(two_pi_over_p * res.x_um - sx * lm.theta[ix], 2 * math.pi),
                    math.remainder(two_pi_over_p * res.y_um - sy * lm.theta[iy], 2 * math.pi))
-        return result(True, "", res, (gx, gy, np.asarray(lm.tilt_cpp)), lm.constant_rad,
-                      offsets)
+        return result(True, "", res, (gx, gy, np.asarray(lm.tilt_cpp)), offsets)

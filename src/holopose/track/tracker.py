@@ -155,9 +155,6 @@ class Tracker:
                       last.gx + k * (last.gx - prev.gx), last.gy + k * (last.gy - prev.gy),
                       last.tilt + k * (last.tilt - prev.tilt))
 
-    def _period_px(self) -> float:
-        return self.setup.pattern.period_um / self.setup.pixel_um
-
     def _record(self, frame: int, t_s: float, state: _State | None, mode: str, t0: float,
                 sigma_xy: float = math.nan, sigma_z: float = math.nan, note: str = "",
                 z_um: float = math.nan) -> TrackedPose:
