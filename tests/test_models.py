@@ -235,3 +235,66 @@ def test_spectral_layer_complex_and_real_forms_agree(monkeypatch):
     out[..., :8, :8] = spec[..., :8, :8] * w[0]
     out[..., 8:, :8] = spec[..., 8:, :8] * w[1]
     assert torch.allclose(fast, torch.fft.irfft2(out, s=(16, 16), norm="ortho"), atol=1e-6)
+
+
+@pytest.mark.parametrize("blocks,share", [(1, 0), (2, 1)])
+def test_folded_forward_is_the_network_as_drawn(blocks, share):
+    """forward() folds biases into DC modes, pools before the last 1x1 convolutions and caches
+    weight-only terms; it must compute the module-by-module network, values and gradients."""
+    from holopose.models.gedanken import GedankenRegressor
+    torch.manual_seed(0)
+    # float64, so that the comparison sees the maths and not the float32 rounding
+    net = GedankenRegressor(size=32, width=4, blocks=blocks, share_first=share, pool=4).double()
+    for p in net.parameters():  # biases are zero-initialised in places; make every term count
+        torch.nn.init.normal_(p, std=0.3)
+    x = torch.randn(3, 1, 32, 32, dtype=torch.float64)
+    net.train()
+    fast = net(x)
+    ref = net.reference_forward(x)
+    assert torch.allclose(fast, ref, atol=1e-10, rtol=1e-9)
+    g_fast = torch.autograd.grad(fast.sum(), list(net.parameters()))
+    g_ref = torch.autograd.grad(net.reference_forward(x).sum(), list(net.parameters()))
+    for a, b in zip(g_fast, g_ref):
+        assert torch.allclose(a, b, atol=1e-10, rtol=1e-8)
+    net.eval()
+    with torch.inference_mode():
+        before = net(x)
+        assert torch.allclose(before, net.reference_forward(x), atol=1e-10, rtol=1e-9)
+    # an in-place weight update (an optimiser step, load_state_dict) must invalidate the caches
+    with torch.no_grad():
+        net.lift[0].weight.mul_(1.5)
+        net.blocks[0].layers[0].spectral.weight.mul_(-1.0)
+    with torch.inference_mode():
+        after = net(x)
+        assert not torch.allclose(after, before)
+        assert torch.allclose(after, net.reference_forward(x), atol=1e-10, rtol=1e-9)
+    # and so must a replaced parameter
+    spectral = net.blocks[0].layers[0].spectral
+    spectral.weight = torch.nn.Parameter(spectral.weight.detach() * 0.5)
+    net.lift[0].bias = torch.nn.Parameter(net.lift[0].bias.detach() + 1.0)
+    with torch.inference_mode():
+        replaced = net(x)
+        assert not torch.allclose(replaced, after)
+        assert torch.allclose(replaced, net.reference_forward(x), atol=1e-10, rtol=1e-9)
+
+
+def test_warm_start_from_a_model(bank, tmp_path):
+    first = train(smoke_config(bank, tmp_path / "a", epochs=1), progress=False)
+    start = load_model(first)
+    cont = smoke_config(bank, tmp_path / "b", epochs=1, init=str(first), lr=1e-12,
+                        lr_final=1e-12)
+    weights = train(cont, progress=False)
+    again = load_model(weights)
+    # with a vanishing learning rate the continued run keeps the starting weights
+    for (name, a), b in zip(start.net.named_parameters(), again.net.parameters()):
+        assert torch.allclose(a, b, atol=1e-6), name
+    assert json.loads((tmp_path / "b" / "model.json").read_text())["recipe"]["init"] == str(first)
+    with pytest.raises(ValueError, match="trained for Z in"):
+        train(smoke_config(bank, tmp_path / "c", init=str(first), z_range_um=(-30.0, 30.0)),
+              progress=False)
+    with pytest.raises(ValueError, match="is a 'tinygedanken-1', not a 'tinygedanken-2'"):
+        train(smoke_config(bank, tmp_path / "d", init=str(first), arch="tinygedanken-2"),
+              progress=False)
+    with pytest.raises(ValueError, match="a model of ours to start from"):
+        train(smoke_config(bank, tmp_path / "e", init=str(tmp_path / "nothing")),
+              progress=False)

@@ -441,14 +441,17 @@ def decode(file: str, z_um: float | None, period_um: float | None, code_bits: in
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--device", default="auto", show_default=True)
 @click.option("--threads", type=int, default=0)
+@click.option("--init", default="physics", show_default=True,
+              help="Starting weights: physics (refocus filter bank), random, or a model name "
+                   "or path of the same architecture and Z range (continue a finished run).")
 @click.option("--no-resume", is_flag=True, help="Start afresh even if a checkpoint exists.")
 @_setup_opt
 @_json_opt
 @_friendly
 def train(arch: str, train_data: str, val_data: str, out: str, recipe: str,
           epochs: int | None, batch_size: int | None, lr: float | None, z_range: str | None,
-          seed: int, device: str, threads: int, no_resume: bool, setup_path: str | None,
-          as_json: bool) -> None:
+          seed: int, device: str, threads: int, init: str, no_resume: bool,
+          setup_path: str | None, as_json: bool) -> None:
     """Train a Z model (resumes from OUT/checkpoint.pt). Multi-process: torchrun
     --nproc-per-node N -m holopose.cli.main train ..."""
     from holopose.models.train import RECIPES, TrainConfig, train as run_training
@@ -459,7 +462,8 @@ def train(arch: str, train_data: str, val_data: str, out: str, recipe: str,
     setup = _load_setup(setup_path)
     cfg = TrainConfig(arch=arch, out=out, train_data=train_data, val_data=val_data,
                       z_range_um=_parse_range(z_range) if z_range else None, seed=seed,
-                      device=device, threads=threads, setup=setup.to_dict(), **params)
+                      device=device, threads=threads, init=init, setup=setup.to_dict(),
+                      **params)
     weights = run_training(cfg, resume=not no_resume, progress=not as_json)
     _emit(as_json, {"model": str(weights), "out": out}, f"trained {arch}: {weights}")
 

@@ -12,11 +12,26 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import torch
 from torch import nn
 
 __all__ = ["SpectralHadamard", "SPAFLayer", "SPAFBlock", "GedankenRegressor"]
+
+
+def _cacheable() -> bool:
+    """Whether a value derived from the weights may be kept between calls: not while autograd
+    records (it must see the derivation) nor while a graph is traced (compile, ONNX export)."""
+    return not (torch.is_grad_enabled() or torch.compiler.is_compiling()
+                or torch.onnx.is_in_onnx_export())
+
+
+def _weights_key(t: torch.Tensor) -> tuple[Any, ...]:
+    # The version counter moves on every in-place update (optimiser steps, load_state_dict).
+    # The caches also hold the tensors themselves, so that a replaced parameter's id and
+    # address cannot be reused by another while its cached value lives.
+    return (id(t), t.data_ptr(), t._version, t.device, t.dtype)
 
 
 class SpectralHadamard(nn.Module):
@@ -32,30 +47,73 @@ class SpectralHadamard(nn.Module):
             raise ValueError(f"modes must be in 1..{size // 2} for a {size} input, got {modes}")
         self.channels, self.modes, self.size = channels, modes, size
         self.weight = nn.Parameter(torch.randn(2, channels, modes, modes, 2) / channels)
+        self._cache: tuple[tuple[Any, ...], torch.Tensor, Any] | None = None
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        b, c, h, w = x.shape
-        m = self.modes
-        spec = torch.fft.rfft2(x, norm="ortho")
-        if 2 * m == h and m + 1 == spec.shape[-1] and not torch.onnx.is_in_onnx_export():
-            # The corners tile the whole rfft2 grid but its Nyquist column: one complex
-            # product and a zero column (13 % faster in eager mode than the real form below).
-            wgt = torch.view_as_complex(torch.cat([self.weight[0], self.weight[1]], dim=1))
-            out = nn.functional.pad(spec[..., :m] * wgt, (0, 1))
-        elif 2 * m == h and m + 1 == spec.shape[-1]:
-            # The same in real arithmetic, for the ONNX export (ONNX has no complex tensors).
-            s = torch.view_as_real(spec[..., :m])
-            wgt = torch.cat([self.weight[0], self.weight[1]], dim=1)
-            sr, si, wr, wi = s[..., 0], s[..., 1], wgt[..., 0], wgt[..., 1]
-            prod = torch.stack([sr * wr - si * wi, sr * wi + si * wr], dim=-1)
-            nyquist = torch.zeros_like(prod[..., :1, :])
-            out = torch.view_as_complex(torch.cat([prod, nyquist], dim=-2).contiguous())
+    def full_grid_weight(self) -> torch.Tensor:
+        """The weights on the whole rfft2 grid (C, S, S/2 + 1), complex, zero elsewhere (as
+        real pairs (C, S, S/2 + 1, 2) during an ONNX export).
+
+        Building it costs one pass over the weights, not over the batch. Without autograd it is
+        cached until the weights change (their version counter moves on every in-place update:
+        optimiser steps, ``load_state_dict``).
+        """
+        cacheable = _cacheable()
+        key = _weights_key(self.weight) if cacheable else None
+        if cacheable and self._cache is not None and self._cache[0] == key:
+            return self._cache[1]
+        m, s = self.modes, self.size
+        if 2 * m == s:
+            real = nn.functional.pad(torch.cat([self.weight[0], self.weight[1]], dim=1),
+                                     (0, 0, 0, 1))
         else:
-            wgt = torch.view_as_complex(self.weight)
-            out = torch.zeros_like(spec)
-            out[:, :, :m, :m] = spec[:, :, :m, :m] * wgt[0]
-            out[:, :, h - m:, :m] = spec[:, :, h - m:, :m] * wgt[1]
-        return torch.fft.irfft2(out, s=(h, w), norm="ortho")
+            real = self.weight.new_zeros(self.channels, s, s // 2 + 1, 2)
+            real[:, :m, :m] = self.weight[0]
+            real[:, s - m:, :m] = self.weight[1]
+        full = real if torch.onnx.is_in_onnx_export() else torch.view_as_complex(real)
+        if cacheable:
+            self._cache = (key, full, self.weight)
+        return full
+
+    def forward(self, x: torch.Tensor, dc: torch.Tensor | None = None) -> torch.Tensor:
+        """Filter x (B, C, S, S); ``dc`` (C,) is added to every pixel of the output (a constant
+        is the DC mode alone, so it costs nothing in the spectrum)."""
+        h, w = x.shape[-2:]
+        if torch.onnx.is_in_onnx_export():
+            return self._real_forward(x, dc)
+        spec = torch.fft.rfft2(x, norm="ortho")
+        # In place when nothing records the product (autograd would need the spectrum).
+        spec = spec * self.full_grid_weight() if torch.is_grad_enabled() else \
+            spec.mul_(self.full_grid_weight())
+        if dc is not None:
+            # ortho norm: a DC coefficient d gives d / sqrt(H W) on every pixel.
+            spec[..., 0, 0] += dc * math.sqrt(h * w)
+        return torch.fft.irfft2(spec, s=(h, w), norm="ortho")
+
+    def _real_forward(self, x: torch.Tensor, dc: torch.Tensor | None) -> torch.Tensor:
+        """The same maths in real arithmetic, for the ONNX export (ONNX has no complex type)."""
+        h, w = x.shape[-2:]
+        s = torch.view_as_real(torch.fft.rfft2(x, norm="ortho"))
+        wgt = self.full_grid_weight()
+        sr, si, wr, wi = s[..., 0], s[..., 1], wgt[..., 0], wgt[..., 1]
+        out = torch.view_as_complex(
+            torch.stack([sr * wr - si * wi, sr * wi + si * wr], dim=-1).contiguous())
+        y = torch.fft.irfft2(out, s=(h, w), norm="ortho")
+        return y if dc is None else y + dc[:, None, None]
+
+
+def _mix(weight: torch.Tensor, x: torch.Tensor, add: torch.Tensor | None = None,
+         bias: torch.Tensor | None = None) -> torch.Tensor:
+    """weight (Co, Ci) applied over the channels of x (B, Ci, H, W), plus ``add``
+    (B, Co, H, W) and ``bias`` (Co,), in one batched matrix product."""
+    b, c, h, w = x.shape
+    x3 = x.reshape(b, c, h * w)
+    w3 = weight.expand(b, -1, -1)
+    if add is None and bias is None:
+        return torch.bmm(w3, x3).reshape(b, -1, h, w)
+    base = add.reshape(b, -1, h * w) if add is not None else None
+    if bias is not None:
+        base = bias[None, :, None] if base is None else base + bias[None, :, None]
+    return torch.baddbmm(base, w3, x3).reshape(b, -1, h, w)
 
 
 class Pointwise(nn.Module):
@@ -71,9 +129,7 @@ class Pointwise(nn.Module):
         nn.init.uniform_(self.bias, -bound, bound)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        b, c, h, w = x.shape
-        y = torch.matmul(self.weight, x.reshape(b, c, h * w)) + self.bias[:, None]
-        return y.reshape(b, -1, h, w)
+        return _mix(self.weight, x, bias=self.bias)
 
 
 class SPAFLayer(nn.Module):
@@ -86,7 +142,15 @@ class SPAFLayer(nn.Module):
         self.act = nn.PReLU(channels)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return x + self.act(self.spectral(x) + self.pointwise(x))
+        # The 1x1 convolution's bias rides on the spectral path's DC mode, and its product is
+        # accumulated onto the spectral output in place. The in-place ops' gradients need
+        # their inputs only, never the overwritten values, and each saves a pass through
+        # memory, which (not arithmetic) bounds this network on a CPU.
+        y = self.spectral(x, dc=self.pointwise.bias)
+        b, c, h, w = x.shape
+        y.view(b, c, h * w).baddbmm_(self.pointwise.weight.expand(b, -1, -1),
+                                     x.reshape(b, c, h * w))
+        return self.act(y).add_(x)
 
 
 class SPAFBlock(nn.Module):
@@ -100,7 +164,8 @@ class SPAFBlock(nn.Module):
         self.mix = Pointwise(channels, channels)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return x + self.mix(self.layers(x))
+        z = self.layers(x)
+        return _mix(self.mix.weight, z, add=x, bias=self.mix.bias)
 
 
 def _coords(size: int, device: torch.device, dtype: torch.dtype) -> torch.Tensor:
@@ -144,15 +209,64 @@ class GedankenRegressor(nn.Module):
         self.head = nn.Sequential(nn.Flatten(), nn.BatchNorm1d(width * pool * pool),
                                   nn.Linear(width * pool * pool, head_hidden),
                                   nn.PReLU(head_hidden), nn.Linear(head_hidden, 1))
+        self._coord_cache: tuple[tuple[Any, ...], torch.Tensor, Any] | None = None
+
+    def _coordinate_term(self, x: torch.Tensor) -> torch.Tensor:
+        """The coordinate channels' share of the first lift layer, plus its bias (2W, S*S).
+
+        It is the same for every crop; without autograd it is cached until the weights change.
+        """
+        first = self.lift[0]
+        cacheable = _cacheable()
+        key = (_weights_key(first.weight), _weights_key(first.bias)) if cacheable else None
+        if cacheable and self._coord_cache is not None and self._coord_cache[0] == key:
+            return self._coord_cache[1]
+        coords = _coords(self.size, x.device, x.dtype).reshape(2, -1)
+        term = torch.addmm(first.bias[:, None], first.weight[:, 1:], coords)
+        if cacheable:
+            self._coord_cache = (key, term, (first.weight, first.bias))
+        return term
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if x.ndim != 4 or x.shape[1] != 1 or x.shape[-1] != self.size or x.shape[-2] != self.size:
             raise ValueError(f"expected input (B, 1, {self.size}, {self.size}), got "
                              f"{tuple(x.shape)}")
+        b, s = x.shape[0], self.size
+        first, act, second = self.lift
+        # lift(cat[x, coords]): the crop's column times x plus the fixed coordinate term.
+        h = torch.addcmul(self._coordinate_term(x), first.weight[:, :1], x.reshape(b, 1, s * s))
+        h = second(act(h).reshape(b, -1, s, s))
+        *front, final = self.blocks
+        for block in front:
+            h = block(h)
+        z = final.layers(h)
+        # Average pooling commutes with 1x1 convolutions, so last(h + mix(z)) is applied to
+        # the 16 x 16 means: the last two full-size passes become passes over 256 pixels.
+        u = _mix(final.mix.weight, self._pool(z), add=self._pool(h), bias=final.mix.bias)
+        return self.head(self.last(u)).squeeze(1)
+
+    def _pool(self, x: torch.Tensor) -> torch.Tensor:
+        # The adaptive pooling is a plain k x k average when the side divides evenly (faster).
+        out = self.pool.output_size
+        out = out if isinstance(out, int) else out[0]
+        if x.shape[-1] % out == 0 and x.shape[-2] == x.shape[-1]:
+            k = x.shape[-1] // out
+            return nn.functional.avg_pool2d(x, k)
+        return self.pool(x)
+
+    def reference_forward(self, x: torch.Tensor) -> torch.Tensor:
+        """The network as drawn (each module in order, no folding): the definition that
+        :meth:`forward` computes faster; kept for tests."""
         coords = _coords(self.size, x.device, x.dtype).expand(x.shape[0], -1, -1, -1)
         h = self.lift(torch.cat([x, coords], dim=1))
-        h = self.last(self.blocks(h))
-        return self.head(self.pool(h)).squeeze(1)
+        for block in self.blocks:
+            z = h
+            for layer in block.layers:
+                spec = torch.fft.rfft2(z, norm="ortho") * layer.spectral.full_grid_weight()
+                y = torch.fft.irfft2(spec, s=z.shape[-2:], norm="ortho")
+                z = z + layer.act(y + layer.pointwise(z))
+            h = h + block.mix(z)
+        return self.head(self.pool(self.last(h))).squeeze(1)
 
 
 def parameter_table(model: nn.Module) -> list[tuple[str, int]]:

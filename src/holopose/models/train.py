@@ -55,7 +55,9 @@ class TrainConfig:
         device: "cpu", "cuda", or "auto" (CUDA when present).
         threads: CPU threads per process (0 = torch's default).
         init: "physics" (spectral nets start as refocus filter banks, see
-            :func:`holopose.models.gedanken.physics_init`) or "random".
+            :func:`holopose.models.gedanken.physics_init`), "random", or a model (a name or a
+            path, see :func:`holopose.load_model`) of the same architecture and Z range whose
+            weights start the run (to continue a finished run with a new schedule).
     """
 
     arch: str = "tinygedanken-1"
@@ -244,6 +246,23 @@ def recalibrate_batchnorm(model: ZModel, source: Any, *, samples: int = 2048, ba
     return len(layers)
 
 
+def _warm_start(model: ZModel, source: str) -> None:
+    """Copy the weights of the model ``source`` (name or path) into ``model``, in place."""
+    from holopose.models.store import load_model
+    try:
+        start = load_model(source)
+    except (FileNotFoundError, ValueError) as exc:
+        raise ValueError(f"init must be 'physics', 'random' or a model of ours to start from; "
+                         f"{source!r}: {exc}") from exc
+    if start.arch != model.arch:
+        raise ValueError(f"init model {source!r} is a {start.arch!r}, not a {model.arch!r}")
+    if not np.allclose(start.z_range_um, model.z_range_um, atol=1e-3):
+        raise ValueError(f"init model {source!r} was trained for Z in {start.z_range_um} um, "
+                         f"this run for {model.z_range_um} um: its outputs would mean another "
+                         f"Z; pass --z-range-um {start.z_range_um[0]}:{start.z_range_um[1]}")
+    model.net.load_state_dict(start.net.state_dict())
+
+
 def train(config: TrainConfig, *, resume: bool = True, progress: bool = True,
           on_epoch: Callable[[int, dict[str, float]], None] | None = None) -> Path:
     """Train (or resume) a run; returns the saved model's weights path."""
@@ -276,9 +295,11 @@ def train(config: TrainConfig, *, resume: bool = True, progress: bool = True,
         physics_init(model.net, wavelength_um=setup.wavelength_um, pixel_um=setup.pixel_um,
                      na=setup.na, carrier_cpp=setup.carrier_cpp, z_range_um=z_range)
     elif config.init not in ("physics", "random"):
-        raise ValueError(f"init must be 'physics' or 'random', got {config.init!r}")
+        _warm_start(model, config.init)
     model.to(device)
-    opt = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    # fused: one kernel for all parameters instead of ~10 small ops per tensor per step
+    opt = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay,
+                           fused=True)
     start = 0
     if resume and ckpt_path.exists():
         ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=True)
