@@ -268,6 +268,16 @@ def test_folded_forward_is_the_network_as_drawn(blocks, share):
         after = net(x)
         assert not torch.allclose(after, before)
         assert torch.allclose(after, net.reference_forward(x), atol=1e-10, rtol=1e-9)
+    # and so must optimiser steps, including the fused Adam's, which leaves the version
+    # counters where they were (the bug this guards against: stale BatchNorm recalibration)
+    for fused in (False, True):
+        opt = torch.optim.Adam(net.parameters(), lr=0.05, fused=fused)
+        with torch.inference_mode():
+            net(x)  # fill the caches
+        net.reference_forward(x).square().sum().backward()
+        opt.step()
+        with torch.inference_mode():
+            assert torch.allclose(net(x), net.reference_forward(x), atol=1e-10, rtol=1e-9)
     # and so must a replaced parameter
     spectral = net.blocks[0].layers[0].spectral
     spectral.weight = torch.nn.Parameter(spectral.weight.detach() * 0.5)
@@ -288,7 +298,9 @@ def test_warm_start_from_a_model(bank, tmp_path):
     # with a vanishing learning rate the continued run keeps the starting weights
     for (name, a), b in zip(start.net.named_parameters(), again.net.parameters()):
         assert torch.allclose(a, b, atol=1e-6), name
-    assert json.loads((tmp_path / "b" / "model.json").read_text())["recipe"]["init"] == str(first)
+    meta = json.loads((tmp_path / "b" / "model.json").read_text())
+    assert meta["recipe"]["init"] == str(first)
+    assert meta["init_from"]["model"] == str(first) and meta["init_from"]["epochs_completed"] == 1
     with pytest.raises(ValueError, match="trained for Z in"):
         train(smoke_config(bank, tmp_path / "c", init=str(first), z_range_um=(-30.0, 30.0)),
               progress=False)

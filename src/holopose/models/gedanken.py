@@ -20,18 +20,34 @@ from torch import nn
 __all__ = ["SpectralHadamard", "SPAFLayer", "SPAFBlock", "GedankenRegressor"]
 
 
-def _cacheable() -> bool:
-    """Whether a value derived from the weights may be kept between calls: not while autograd
-    records (it must see the derivation) nor while a graph is traced (compile, ONNX export)."""
-    return not (torch.is_grad_enabled() or torch.compiler.is_compiling()
-                or torch.onnx.is_in_onnx_export())
+class _WeightCache:
+    """A value derived from some weights alone, kept while they stay the same.
 
+    Used only without autograd, outside graph tracing (compile, ONNX export) and on the CPU (on
+    a GPU the rebuild is cheap and a check would synchronise). "The same" is checked exactly:
+    same tensors, same version counters and equal values against a snapshot. The values are
+    compared too because some in-place updates do not move the version counter (the fused Adam
+    step does not, in torch 2.13).
+    """
 
-def _weights_key(t: torch.Tensor) -> tuple[Any, ...]:
-    # The version counter moves on every in-place update (optimiser steps, load_state_dict).
-    # The caches also hold the tensors themselves, so that a replaced parameter's id and
-    # address cannot be reused by another while its cached value lives.
-    return (id(t), t.data_ptr(), t._version, t.device, t.dtype)
+    def __init__(self) -> None:
+        self._entry: tuple[list[torch.Tensor], list[tuple[Any, ...]], list[torch.Tensor],
+                           torch.Tensor] | None = None
+
+    def get(self, tensors: list[torch.Tensor], build: Any) -> torch.Tensor:
+        if (torch.is_grad_enabled() or torch.compiler.is_compiling()
+                or torch.onnx.is_in_onnx_export()
+                or any(t.device.type != "cpu" for t in tensors)):
+            return build()
+        stamps = [(t._version, t.data_ptr(), t.dtype, tuple(t.shape)) for t in tensors]
+        entry = self._entry
+        if (entry is not None and len(entry[0]) == len(tensors)
+                and all(a is b for a, b in zip(entry[0], tensors)) and entry[1] == stamps
+                and all(torch.equal(snap, t) for snap, t in zip(entry[2], tensors))):
+            return entry[3]
+        value = build()
+        self._entry = (list(tensors), stamps, [t.detach().clone() for t in tensors], value)
+        return value
 
 
 class SpectralHadamard(nn.Module):
@@ -47,20 +63,18 @@ class SpectralHadamard(nn.Module):
             raise ValueError(f"modes must be in 1..{size // 2} for a {size} input, got {modes}")
         self.channels, self.modes, self.size = channels, modes, size
         self.weight = nn.Parameter(torch.randn(2, channels, modes, modes, 2) / channels)
-        self._cache: tuple[tuple[Any, ...], torch.Tensor, Any] | None = None
+        self._cache = _WeightCache()
 
     def full_grid_weight(self) -> torch.Tensor:
         """The weights on the whole rfft2 grid (C, S, S/2 + 1), complex, zero elsewhere (as
         real pairs (C, S, S/2 + 1, 2) during an ONNX export).
 
         Building it costs one pass over the weights, not over the batch. Without autograd it is
-        cached until the weights change (their version counter moves on every in-place update:
-        optimiser steps, ``load_state_dict``).
+        cached while the weights stay the same (see :class:`_WeightCache`).
         """
-        cacheable = _cacheable()
-        key = _weights_key(self.weight) if cacheable else None
-        if cacheable and self._cache is not None and self._cache[0] == key:
-            return self._cache[1]
+        return self._cache.get([self.weight], self._build_full_grid_weight)
+
+    def _build_full_grid_weight(self) -> torch.Tensor:
         m, s = self.modes, self.size
         if 2 * m == s:
             real = nn.functional.pad(torch.cat([self.weight[0], self.weight[1]], dim=1),
@@ -69,10 +83,7 @@ class SpectralHadamard(nn.Module):
             real = self.weight.new_zeros(self.channels, s, s // 2 + 1, 2)
             real[:, :m, :m] = self.weight[0]
             real[:, s - m:, :m] = self.weight[1]
-        full = real if torch.onnx.is_in_onnx_export() else torch.view_as_complex(real)
-        if cacheable:
-            self._cache = (key, full, self.weight)
-        return full
+        return real if torch.onnx.is_in_onnx_export() else torch.view_as_complex(real)
 
     def forward(self, x: torch.Tensor, dc: torch.Tensor | None = None) -> torch.Tensor:
         """Filter x (B, C, S, S); ``dc`` (C,) is added to every pixel of the output (a constant
@@ -209,23 +220,21 @@ class GedankenRegressor(nn.Module):
         self.head = nn.Sequential(nn.Flatten(), nn.BatchNorm1d(width * pool * pool),
                                   nn.Linear(width * pool * pool, head_hidden),
                                   nn.PReLU(head_hidden), nn.Linear(head_hidden, 1))
-        self._coord_cache: tuple[tuple[Any, ...], torch.Tensor, Any] | None = None
+        self._coord_cache = _WeightCache()
 
     def _coordinate_term(self, x: torch.Tensor) -> torch.Tensor:
         """The coordinate channels' share of the first lift layer, plus its bias (2W, S*S).
 
-        It is the same for every crop; without autograd it is cached until the weights change.
+        It is the same for every crop; without autograd it is cached while the weights stay the
+        same (see :class:`_WeightCache`).
         """
         first = self.lift[0]
-        cacheable = _cacheable()
-        key = (_weights_key(first.weight), _weights_key(first.bias)) if cacheable else None
-        if cacheable and self._coord_cache is not None and self._coord_cache[0] == key:
-            return self._coord_cache[1]
-        coords = _coords(self.size, x.device, x.dtype).reshape(2, -1)
-        term = torch.addmm(first.bias[:, None], first.weight[:, 1:], coords)
-        if cacheable:
-            self._coord_cache = (key, term, (first.weight, first.bias))
-        return term
+
+        def build() -> torch.Tensor:
+            coords = _coords(self.size, x.device, x.dtype).reshape(2, -1)
+            return torch.addmm(first.bias[:, None], first.weight[:, 1:], coords)
+
+        return self._coord_cache.get([first.weight, first.bias], build)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if x.ndim != 4 or x.shape[1] != 1 or x.shape[-1] != self.size or x.shape[-2] != self.size:

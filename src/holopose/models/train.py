@@ -29,7 +29,7 @@ from holopose.models.store import git_commit, save_model
 from holopose.optics.setup import SetUp
 
 __all__ = ["TrainConfig", "RECIPES", "CropBank", "SimulatedCrops", "train", "log_cosh",
-           "model_from_checkpoint", "recalibrate_batchnorm"]
+           "model_from_checkpoint", "recalibrate_batchnorm", "init_provenance"]
 
 
 def log_cosh(err: torch.Tensor) -> torch.Tensor:
@@ -261,6 +261,14 @@ def _warm_start(model: ZModel, source: str) -> None:
                          f"this run for {model.z_range_um} um: its outputs would mean another "
                          f"Z; pass --z-range-um {start.z_range_um[0]}:{start.z_range_um[1]}")
     model.net.load_state_dict(start.net.state_dict())
+    model.metadata["init_from"] = init_provenance(start, source)
+
+
+def init_provenance(start: ZModel, source: str) -> dict[str, Any]:
+    """What a warm-started model started from: the starting model's name or path, and its own
+    recipe, epochs, commit and provenance (so the whole training history stays on record)."""
+    keep = ("recipe", "epochs_completed", "git_commit", "train_data", "init_from")
+    return {"model": str(source), **{k: start.metadata[k] for k in keep if k in start.metadata}}
 
 
 def train(config: TrainConfig, *, resume: bool = True, progress: bool = True,
@@ -359,7 +367,9 @@ def train(config: TrainConfig, *, resume: bool = True, progress: bool = True,
             _atomic_torch_save({"arch": config.arch, "epoch": epoch,
                                 "model": model.net.state_dict(),
                                 "optimizer": opt.state_dict(),
-                                "config": json.dumps(config.to_dict())}, ckpt_path)
+                                "config": json.dumps(config.to_dict()),
+                                "init_from": json.dumps(model.metadata.get("init_from"))},
+                               ckpt_path)
             with log_path.open("a") as fh:
                 fh.write(f"{epoch},{train_loss:.6g},{stats['val_mae_um']:.5g},"
                          f"{stats['val_max_um']:.5g},{lr:.4g},{stats['seconds']:.3f}\n")
@@ -406,6 +416,9 @@ def model_from_checkpoint(out: str | os.PathLike[str], *, save: bool = True) -> 
     recalibrate_batchnorm(model, _source(config.train_data, size, setup, z_range))
     model.eval()
     if save:
+        init_from = json.loads(ckpt.get("init_from", "null"))
+        if init_from is not None:
+            model.metadata["init_from"] = init_from
         model.metadata.update({"setup": setup.to_dict(), "train_data": config.train_data,
                                "val_data": config.val_data, "recipe": config.to_dict(),
                                "epochs_completed": int(ckpt["epoch"]) + 1,
