@@ -7,8 +7,8 @@ network module by module) against ``forward`` (biases on DC modes, pooling befor
 convolutions, in-place products, cached weight-only terms), ``--calls`` calls each, interleaved.
 
 **Training**: one step is a forward on a (B, 1, S, S) batch, the log-cosh loss, the backward
-pass and Adam (weight decay 1e-4). The variants run interleaved in one process (step k of every variant, then step k + 1),
-so that a shared, noisy machine slows them alike:
+pass and Adam (weight decay 1e-4). The variants run interleaved in one process (step k of every
+variant, then step k + 1), so that a shared, noisy machine slows them alike:
 
 - ``as drawn``: the network module by module (``GedankenRegressor.reference_forward``) and the
   per-tensor Adam;
@@ -66,12 +66,12 @@ def _network_at(rev: str, arch: str, like: torch.nn.Module) -> torch.nn.Module:
     root = Path(__file__).resolve().parents[1]
     source = subprocess.run(["git", "show", f"{rev}:src/holopose/models/gedanken.py"], cwd=root,
                             check=True, capture_output=True, text=True).stdout
-    folder = Path(tempfile.mkdtemp())
-    path = folder / f"gedanken_{rev.replace('/', '_')}.py"
-    path.write_text(source)
-    spec = importlib.util.spec_from_file_location(path.stem, path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / f"gedanken_{rev.replace('/', '_')}.py"
+        path.write_text(source)
+        spec = importlib.util.spec_from_file_location(path.stem, path)
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
     cfg = dict(ARCHITECTURES[arch])
     cfg.pop("kind")
     net = module.GedankenRegressor(**cfg)

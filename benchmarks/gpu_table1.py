@@ -20,6 +20,7 @@ at toy sizes, to check the script itself.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import sys
@@ -73,16 +74,21 @@ def main(argv: list[str] | None = None) -> int:
     record: dict = {"device": torch.cuda.get_device_name(0) if device == "cuda" else "cpu",
                     "torch": torch.__version__, "args": vars(args), "seconds": {}}
 
+    @contextlib.contextmanager
+    def stage(name: str):
+        t0 = time.perf_counter()
+        yield
+        record["seconds"][name] = round(time.perf_counter() - t0, 1)
+        print(f"{name}: {record['seconds'][name]} s", flush=True)
+
     def bank(name: str, n: int, crop: int | None) -> str:
         spec = preset(name, crop=crop)
         spec = dataclasses.replace(spec, indices=tuple(int(i) for i in spec.rows[:n]))
         if crop is not None:
             spec = dataclasses.replace(spec, crop_position="random")
-        t0 = time.perf_counter()
-        path = write_dataset(data / f"{name}.h5", setup, spec, progress=False, device=device)
-        record["seconds"][f"simulate {name} ({n})"] = round(time.perf_counter() - t0, 1)
-        print(f"{name}: {n} holograms in {record['seconds'][f'simulate {name} ({n})']} s",
-              flush=True)
+        with stage(f"simulate {name} ({n} holograms)"):
+            path = write_dataset(data / f"{name}.h5", setup, spec, progress=False,
+                                 device=device)
         return str(path)
 
     train_h5 = bank("paper-train", args.train_holograms, 256)
@@ -95,17 +101,12 @@ def main(argv: list[str] | None = None) -> int:
         cfg = TrainConfig(arch=arch, out=str(out / arch), train_data=train_h5, val_data=val_h5,
                           z_range_um=(-92.5, 92.5), seed=args.seed, device=device,
                           setup=setup.to_dict(), **dict(recipe, epochs=n_epochs))
-        t0 = time.perf_counter()
-        weights.append(str(train(cfg, progress=False)))
-        record["seconds"][f"train {arch} ({n_epochs} epochs)"] = round(
-            time.perf_counter() - t0, 1)
-        print(f"{arch}: {n_epochs} epochs in {record['seconds'][f'train {arch} ({n_epochs} epochs)']}"
-              f" s", flush=True)
+        with stage(f"train {arch} ({n_epochs} epochs)"):
+            weights.append(str(train(cfg, progress=False)))
 
-    t0 = time.perf_counter()
-    result = evaluate_models(test_h5, weights, out=out / "eval", grid=args.grid,
-                             seed=args.seed, progress=False)
-    record["seconds"]["evaluate"] = round(time.perf_counter() - t0, 1)
+    with stage("evaluate"):
+        result = evaluate_models(test_h5, weights, out=out / "eval", grid=args.grid,
+                                 seed=args.seed, progress=False)
     record["evaluation"] = result
     (out / "table1.md").write_text(result["table"] + "\n")
     tmp = out / ".table1.json.part"

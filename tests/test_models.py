@@ -310,3 +310,10 @@ def test_warm_start_from_a_model(bank, tmp_path):
     with pytest.raises(ValueError, match="a model of ours to start from"):
         train(smoke_config(bank, tmp_path / "e", init=str(tmp_path / "nothing")),
               progress=False)
+    # a resumed warm-started run takes its weights and its provenance from the checkpoint, not
+    # from the starting model (which may have changed or gone since)
+    (tmp_path / "a" / "model.safetensors").unlink()
+    train(smoke_config(bank, tmp_path / "b", epochs=2, init=str(first), lr=1e-12,
+                       lr_final=1e-12), progress=False)
+    meta = json.loads((tmp_path / "b" / "model.json").read_text())
+    assert meta["init_from"]["model"] == str(first) and meta["init_from"]["epochs_completed"] == 1

@@ -271,6 +271,13 @@ def init_provenance(start: ZModel, source: str) -> dict[str, Any]:
     return {"model": str(source), **{k: start.metadata[k] for k in keep if k in start.metadata}}
 
 
+def _restore_init_from(model: ZModel, ckpt: dict[str, Any]) -> None:
+    """Put a checkpoint's warm-start provenance (if any) into the model's metadata."""
+    init_from = json.loads(ckpt.get("init_from", "null"))
+    if init_from is not None:
+        model.metadata["init_from"] = init_from
+
+
 def train(config: TrainConfig, *, resume: bool = True, progress: bool = True,
           on_epoch: Callable[[int, dict[str, float]], None] | None = None) -> Path:
     """Train (or resume) a run; returns the saved model's weights path."""
@@ -296,9 +303,19 @@ def train(config: TrainConfig, *, resume: bool = True, progress: bool = True,
     out.mkdir(parents=True, exist_ok=True)
     ckpt_path, log_path = out / "checkpoint.pt", out / "log.csv"
 
+    ckpt = None
+    if resume and ckpt_path.exists():
+        ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=True)
+        if ckpt.get("arch") != config.arch:
+            raise ValueError(f"{ckpt_path} holds a {ckpt.get('arch')!r} run, not "
+                             f"{config.arch!r}; use another --out or remove it")
     torch.manual_seed(config.seed)
     model = ZModel(config.arch, z_range)
-    if config.init == "physics" and ARCHITECTURES[config.arch]["kind"] == "gedanken":
+    if ckpt is not None:
+        # The weights come from the checkpoint; so does what a warm start started from (the
+        # named model may have changed or gone since).
+        _restore_init_from(model, ckpt)
+    elif config.init == "physics" and ARCHITECTURES[config.arch]["kind"] == "gedanken":
         from holopose.models.gedanken import physics_init
         physics_init(model.net, wavelength_um=setup.wavelength_um, pixel_um=setup.pixel_um,
                      na=setup.na, carrier_cpp=setup.carrier_cpp, z_range_um=z_range)
@@ -309,11 +326,7 @@ def train(config: TrainConfig, *, resume: bool = True, progress: bool = True,
     opt = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay,
                            fused=True)
     start = 0
-    if resume and ckpt_path.exists():
-        ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=True)
-        if ckpt.get("arch") != config.arch:
-            raise ValueError(f"{ckpt_path} holds a {ckpt.get('arch')!r} run, not "
-                             f"{config.arch!r}; use another --out or remove it")
+    if ckpt is not None:
         model.net.load_state_dict(ckpt["model"])
         opt.load_state_dict(ckpt["optimizer"])
         start = int(ckpt["epoch"]) + 1
@@ -416,9 +429,7 @@ def model_from_checkpoint(out: str | os.PathLike[str], *, save: bool = True) -> 
     recalibrate_batchnorm(model, _source(config.train_data, size, setup, z_range))
     model.eval()
     if save:
-        init_from = json.loads(ckpt.get("init_from", "null"))
-        if init_from is not None:
-            model.metadata["init_from"] = init_from
+        _restore_init_from(model, ckpt)
         model.metadata.update({"setup": setup.to_dict(), "train_data": config.train_data,
                                "val_data": config.val_data, "recipe": config.to_dict(),
                                "epochs_completed": int(ckpt["epoch"]) + 1,
