@@ -137,7 +137,6 @@ def estimate_z(hologram: Any, setup: SetUp, *, method: str = "tinygedanken-1",
                      z_range_um=(lo, hi))
 
 
-
 def talbot_prior_um(hologram: Any, setup: SetUp,
                     z_range_um: tuple[float, float] | None) -> float | None:
     """The coarse Z (um) that picks the Talbot branch when ``z_range_um`` reaches beyond the
