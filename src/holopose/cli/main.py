@@ -520,6 +520,34 @@ def evaluate(dataset: str, models: tuple[str, ...], out: str | None, limit: int 
     _emit(as_json, rec, rec["table"])
 
 
+# ----------------------------------------------------------------------------- calibrate-z
+@cli.command("calibrate-z")
+@click.argument("model")
+@click.argument("dataset", type=click.Path(dir_okay=False))
+@click.option("--out", required=True, type=click.Path(dir_okay=False),
+              help="Path (stem) of the calibrated model: the same weights, the correction in "
+                   "its JSON.")
+@click.option("--knot-um", type=float, default=None,
+              help="Knot spacing of the correction, um (default: chosen by cross-validation).")
+@click.option("--grid", type=int, default=3, show_default=True, help="Crops per axis of each "
+              "frame.")
+@click.option("--limit", type=int, default=None, help="Only the first N holograms.")
+@_json_opt
+@_friendly
+def calibrate_z(model: str, dataset: str, out: str, knot_um: float | None, grid: int,
+                limit: int | None, as_json: bool) -> None:
+    """Fit MODEL's systematic Z error on a labelled DATASET (a validation bank or a stage
+    sweep, never the test set) and write the calibrated model."""
+    from holopose.models.calibrate import calibrate_model
+    rep = calibrate_model(model, dataset, out, knot_um=knot_um, grid=grid, limit=limit,
+                          progress=not as_json)
+    cv = ", ".join(f"{k}: {v:.3f}" for k, v in rep["cv_rmse_um"].items())
+    _emit(as_json, rep, f"calibrated {model} on {rep['n_frames']} frames: RMSE "
+                        f"{rep['rmse_before_um']:.3f} -> {rep['rmse_after_um']:.3f} um (knots "
+                        f"every {rep['knot_um']:g} um; cross-validated RMSE by spacing: {cv})"
+                        f"\nwrote {rep['out']}")
+
+
 # ---------------------------------------------------------------------------------- export
 @cli.command()
 @click.argument("model")

@@ -1,6 +1,7 @@
 """ONNX export of the Z networks (standardised crops in, normalised Z out)."""
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 
@@ -18,7 +19,9 @@ def export_onnx(model: str | os.PathLike[str], path: str | os.PathLike[str], *,
     The graph takes standardised crops (B, 1, S, S) float32 (see
     :func:`holopose.models.standardise_crops`) and returns the normalised Z (B,): Z in um is
     z_mid + z_half * output, with z_mid, z_half from the model's JSON (written beside the
-    .onnx as its metadata_props too).
+    .onnx as its metadata_props too). The graph holds the network only: a calibrated model's
+    correction (:mod:`holopose.models.calibrate`) is applied after it, to Z in um; its knots
+    and offsets are in the metadata_props as ``calibration`` (JSON).
     """
     try:
         import onnx
@@ -38,8 +41,11 @@ def export_onnx(model: str | os.PathLike[str], path: str | os.PathLike[str], *,
         torch.onnx.export(zmodel.net, (dummy,), str(tmp), input_names=["crops"],
                           output_names=["z_normalised"], dynamo=True, optimize=True)
     proto = onnx.load(str(tmp))
-    for key, value in (("arch", zmodel.arch), ("z_mid_um", str(zmodel.z_mid)),
-                       ("z_half_um", str(zmodel.z_half))):
+    props = [("arch", zmodel.arch), ("z_mid_um", str(zmodel.z_mid)),
+             ("z_half_um", str(zmodel.z_half))]
+    if zmodel.calibration is not None:
+        props.append(("calibration", json.dumps(zmodel.calibration.to_dict())))
+    for key, value in props:
         entry = proto.metadata_props.add()
         entry.key, entry.value = key, value
     onnx.save(proto, str(tmp))

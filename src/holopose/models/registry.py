@@ -9,6 +9,7 @@ import torch
 from torch import nn
 
 from holopose.models.baselines import MobileNetRegressor, TinyViTRegressor
+from holopose.models.calibrate import ZCalibration
 from holopose.models.gedanken import GedankenRegressor
 
 __all__ = ["ARCHITECTURES", "build_network", "ZModel", "standardise_crops"]
@@ -55,6 +56,8 @@ class ZModel(nn.Module):
             extrapolations (a warning is issued).
         input_size: crop side S.
         metadata: everything saved beside the weights (set-up, recipe, seeds, commit).
+        calibration: the correction of the network's systematic Z error, or None
+            (:mod:`holopose.models.calibrate`; read from ``metadata["calibration"]``).
     """
 
     def __init__(self, arch: str, z_range_um: tuple[float, float],
@@ -67,6 +70,8 @@ class ZModel(nn.Module):
             raise ValueError(f"z_range_um must be (min, max) with min < max, got {z_range_um}")
         self.input_size = int(ARCHITECTURES[arch]["size"])
         self.metadata = dict(metadata or {})
+        cal = self.metadata.get("calibration")
+        self.calibration = ZCalibration.from_dict(cal) if cal is not None else None
 
     @property
     def z_mid(self) -> float:
@@ -111,8 +116,10 @@ class ZModel(nn.Module):
         return t
 
     @torch.inference_mode()
-    def predict_crops(self, crops: Any, *, batch_size: int = 256) -> np.ndarray:
-        """Z (um) of each raw hologram crop (N, S, S) (uint8, uint16 or float)."""
+    def predict_crops(self, crops: Any, *, batch_size: int = 256, raw: bool = False
+                      ) -> np.ndarray:
+        """Z (um) of each raw hologram crop (N, S, S) (uint8, uint16 or float), through the
+        model's calibration if it has one (``raw=True``: the network's own Z)."""
         t = self.check_crops(crops)
         was_training = self.training
         self.eval()
@@ -123,6 +130,8 @@ class ZModel(nn.Module):
             out.append(self.to_um(self.net(x)).cpu())
         self.train(was_training)
         z = torch.cat(out).double().numpy()
+        if self.calibration is not None and not raw:
+            z = self.calibration.apply(z)
         lo, hi = self.z_range_um
         if ((z < lo) | (z > hi)).any():
             warnings.warn(f"{int(((z < lo) | (z > hi)).sum())} prediction(s) fall outside the "
