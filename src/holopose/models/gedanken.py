@@ -63,18 +63,11 @@ class SpectralHadamard(nn.Module):
             raise ValueError(f"modes must be in 1..{size // 2} for a {size} input, got {modes}")
         self.channels, self.modes, self.size = channels, modes, size
         self.weight = nn.Parameter(torch.randn(2, channels, modes, modes, 2) / channels)
-        self._cache = _WeightCache()
 
     def full_grid_weight(self) -> torch.Tensor:
         """The weights on the whole rfft2 grid (C, S, S/2 + 1), complex, zero elsewhere (as
-        real pairs (C, S, S/2 + 1, 2) during an ONNX export).
-
-        Building it costs one pass over the weights, not over the batch. Without autograd it is
-        cached while the weights stay the same (see :class:`_WeightCache`).
-        """
-        return self._cache.get([self.weight], self._build_full_grid_weight)
-
-    def _build_full_grid_weight(self) -> torch.Tensor:
+        real pairs (C, S, S/2 + 1, 2) during an ONNX export). One pass over the weights, not
+        over the batch; used where autograd records the product (training)."""
         m, s = self.modes, self.size
         if 2 * m == s:
             real = nn.functional.pad(torch.cat([self.weight[0], self.weight[1]], dim=1),
@@ -93,12 +86,24 @@ class SpectralHadamard(nn.Module):
             return self._real_forward(x, dc)
         spec = torch.fft.rfft2(x, norm="ortho")
         # In place when nothing records the product (autograd would need the spectrum).
-        spec = spec * self.full_grid_weight() if torch.is_grad_enabled() else \
-            spec.mul_(self.full_grid_weight())
+        if torch.is_grad_enabled():
+            spec = spec * self.full_grid_weight()
+        else:
+            self._filter_in_place(spec)
         if dc is not None:
             # ortho norm: a DC coefficient d gives d / sqrt(H W) on every pixel.
             spec[..., 0, 0] += dc * math.sqrt(h * w)
         return torch.fft.irfft2(spec, s=(h, w), norm="ortho")
+
+    def _filter_in_place(self, spec: torch.Tensor) -> None:
+        """spec (B, C, S, S/2 + 1) *= the full-grid weights, without building them: each
+        corner block is multiplied where it lies and the dropped modes are zeroed."""
+        m, rows = self.modes, spec.shape[-2]
+        blocks = torch.view_as_complex(self.weight)
+        spec[..., :m, :m].mul_(blocks[0])
+        spec[..., rows - m:, :m].mul_(blocks[1])
+        spec[..., m:rows - m, :m].zero_()
+        spec[..., m:].zero_()
 
     def _real_forward(self, x: torch.Tensor, dc: torch.Tensor | None) -> torch.Tensor:
         """The same maths in real arithmetic, for the ONNX export (ONNX has no complex type)."""
@@ -244,7 +249,8 @@ class GedankenRegressor(nn.Module):
         first, act, second = self.lift
         # lift(cat[x, coords]): the crop's column times x plus the fixed coordinate term.
         h = torch.addcmul(self._coordinate_term(x), first.weight[:, :1], x.reshape(b, 1, s * s))
-        h = second(act(h).reshape(b, -1, s, s))
+        # PReLU on the 4-D view: its kernel is many times slower on (B, C, S*S).
+        h = second(act(h.reshape(b, -1, s, s)))
         *front, final = self.blocks
         for block in front:
             h = block(h)
