@@ -139,3 +139,22 @@ def test_onnx_export_carries_the_calibration(tmp_path):
     props = {p.key: p.value for p in onnx.load(str(path)).metadata_props}
     cal = ZCalibration.from_dict(json.loads(props["calibration"]))
     assert np.allclose(cal.offset_um, 1.0, atol=1e-3)
+
+
+def test_shipped_model_is_calibrated_on_validation_data_and_estimate_z_says_so():
+    import holopose as hp
+    from holopose.focus.estimate import crop_grid
+    model = load_model("tinygedanken-1")
+    assert model.calibration is not None
+    fit = model.metadata["calibration"]["fit"]
+    assert fit["data_spec"]["name"] == "paper-val" and fit["n_frames"] >= 1000
+    setup = hp.SetUp.default().replace(shape=(256, 256))
+    holo = hp.simulate_hologram(setup, hp.Pose(x_um=40_000, y_um=40_000, z_um=10.0), seed=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        z = hp.estimate_z(holo, setup, grid=2)
+        crops = np.stack([holo[r:r + 128, c:c + 128] for r, c in crop_grid((256, 256), 128, 2)])
+        raw = model.predict_crops(crops, raw=True)
+    assert z.calibrated and z.as_dict()["calibrated"] is True
+    assert float(z) == pytest.approx(np.median(model.calibration.apply(raw)), abs=1e-4)
+    assert float(z) != pytest.approx(np.median(raw), abs=1e-3)

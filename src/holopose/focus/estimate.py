@@ -25,6 +25,7 @@ class ZEstimate(float):
             1-sigma of Z from the lobes' noise).
         extrapolated: the estimate lies outside the model's training range.
         z_range_um: the model's training range (learned) or the search range (classical).
+        calibrated: the model's Z calibration was applied (:mod:`holopose.models.calibrate`).
     """
 
     method: str
@@ -33,6 +34,7 @@ class ZEstimate(float):
     spread_um: float
     extrapolated: bool
     z_range_um: tuple[float, float]
+    calibrated: bool = False
 
     def __new__(cls, value: float, **info: Any) -> "ZEstimate":
         obj = super().__new__(cls, value)
@@ -43,7 +45,8 @@ class ZEstimate(float):
     def as_dict(self) -> dict[str, Any]:
         return {"z_um": float(self), "method": self.method, "time_ms": self.time_ms,
                 "n_crops": self.n_crops, "spread_um": self.spread_um,
-                "extrapolated": self.extrapolated, "z_range_um": list(self.z_range_um)}
+                "extrapolated": self.extrapolated, "z_range_um": list(self.z_range_um),
+                "calibrated": self.calibrated}
 
 
 def crop_grid(shape: tuple[int, int], size: int, per_axis: int) -> list[tuple[int, int]]:
@@ -86,7 +89,8 @@ def estimate_z(hologram: Any, setup: SetUp, *, method: str = "tinygedanken-1",
             +-``z_span_um`` (about 180 um), any alpha; frames of at least 16 periods).
         crops: None (default) = the median over a ``grid`` x ``grid`` grid of crops covering
             the frame; 1 = the paper's protocol, one random crop; k = the median of k random
-            crops. ``seed`` draws the random crops.
+            crops. ``seed`` draws the random crops. A model with a Z calibration (the shipped
+            tinygedanken-1 has one) applies it to every crop.
         z_range_um: classical search range (default +-250 um); for models, a range to check
             against the training range (a warning if it exceeds it).
 
@@ -134,7 +138,7 @@ def estimate_z(hologram: Any, setup: SetUp, *, method: str = "tinygedanken-1",
     spread = float(np.median(np.abs(per_crop - z))) if len(per_crop) > 1 else 0.0
     return ZEstimate(z, method=method, time_ms=(time.perf_counter() - t0) * 1e3,
                      n_crops=len(corners), spread_um=spread, extrapolated=extrapolated,
-                     z_range_um=(lo, hi))
+                     z_range_um=(lo, hi), calibrated=model.calibration is not None)
 
 
 def talbot_prior_um(hologram: Any, setup: SetUp,
