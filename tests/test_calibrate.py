@@ -110,12 +110,18 @@ def test_calibrated_model_file_round_trip_and_evaluate(tmp_path):
                                                                                           abs=1e-3)
 
 
-def test_calibrating_on_a_test_preset_warns(tmp_path):
+def test_calibrating_on_a_test_preset_warns_and_bad_input_is_refused(tmp_path):
     src = save_model(ZModel("tinygedanken-1", (-20.0, 20.0)), tmp_path / "base")
     _dataset_labelled_by(load_model(src), tmp_path / "t.h5", name="paper-test")
     with pytest.warns(UserWarning, match="test set"):
         calibrate_model(src, tmp_path / "t.h5", tmp_path / "cal", grid=1, knot_um=10,
                         progress=False)
+    with pytest.raises(ValueError, match="grid must be a positive integer"):
+        calibrate_model(src, tmp_path / "t.h5", tmp_path / "cal2", grid=0, progress=False)
+    with h5py.File(tmp_path / "empty.h5", "w") as f:
+        f["x"] = np.zeros(3)
+    with pytest.raises(ValueError, match="not a holopose dataset"):
+        calibrate_model(src, tmp_path / "empty.h5", tmp_path / "cal3", progress=False)
 
 
 def test_a_model_file_with_a_broken_calibration_is_refused(tmp_path):

@@ -192,6 +192,8 @@ def calibration_pairs(model: Any, dataset: str | os.PathLike[str], *, grid: int 
 
     from holopose.focus.estimate import crop_grid
     size = model.input_size
+    if not isinstance(grid, int) or grid < 1:
+        raise ValueError(f"grid must be a positive integer (crops per axis), got {grid!r}")
     with h5py.File(dataset, "r") as f:
         if "holograms" not in f or "poses" not in f:
             raise ValueError(f"{dataset} is not a holopose dataset (needs 'holograms' and "
