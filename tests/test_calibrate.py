@@ -164,3 +164,15 @@ def test_shipped_model_is_calibrated_on_validation_data_and_estimate_z_says_so()
     assert z.calibrated and z.as_dict()["calibrated"] is True
     assert float(z) == pytest.approx(np.median(model.calibration.apply(raw)), abs=1e-4)
     assert float(z) != pytest.approx(np.median(raw), abs=1e-3)
+
+
+def test_error_stats_split_the_rmse_into_bias_and_scatter():
+    from holopose.models.evaluate import error_stats
+    rng = np.random.default_rng(5)
+    z = rng.uniform(-70, 70, 5000)
+    err = 2.0 * np.sign(z) + rng.normal(0, 0.5, z.size)           # a bias by Z, plus noise
+    s = error_stats(err, z)
+    assert s["bias_rms_um"] ** 2 + s["scatter_rms_um"] ** 2 == pytest.approx(s["rmse_um"] ** 2)
+    assert s["bias_rms_um"] == pytest.approx(2.0, abs=0.05)
+    assert s["scatter_rms_um"] == pytest.approx(0.5, abs=0.03)
+    assert "bias_rms_um" not in error_stats(err)
