@@ -249,8 +249,7 @@ class GedankenRegressor(nn.Module):
         first, act, second = self.lift
         # lift(cat[x, coords]): the crop's column times x plus the fixed coordinate term.
         h = torch.addcmul(self._coordinate_term(x), first.weight[:, :1], x.reshape(b, 1, s * s))
-        # PReLU on the 4-D view: its kernel is many times slower on (B, C, S*S).
-        h = second(act(h.reshape(b, -1, s, s)))
+        h = second(act(h).reshape(b, -1, s, s))
         *front, final = self.blocks
         for block in front:
             h = block(h)
