@@ -191,6 +191,7 @@ def calibration_pairs(model: Any, dataset: str | os.PathLike[str], *, grid: int 
     from tqdm.auto import tqdm
 
     from holopose.focus.estimate import crop_grid
+    from holopose.simulate.dataset import finished_rows
     size = model.input_size
     if not isinstance(grid, int) or grid < 1:
         raise ValueError(f"grid must be a positive integer (crops per axis), got {grid!r}")
@@ -198,8 +199,7 @@ def calibration_pairs(model: Any, dataset: str | os.PathLike[str], *, grid: int 
         if "holograms" not in f or "poses" not in f:
             raise ValueError(f"{dataset} is not a holopose dataset (needs 'holograms' and "
                              f"'poses')")
-        done = f["done"][:] if "done" in f else np.ones(len(f["poses"]), bool)
-        rows = np.flatnonzero(done)[:limit]
+        rows = finished_rows(f)[:limit]
         holos = f["holograms"]
         if holos.ndim != 3 or min(holos.shape[1:]) < size:
             raise ValueError(f"{dataset} holds frames of {tuple(holos.shape[1:])} pixels; "

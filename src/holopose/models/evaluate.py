@@ -14,6 +14,7 @@ import torch
 
 from holopose.focus.estimate import crop_grid, random_crops
 from holopose.models.store import load_model
+from holopose.simulate.dataset import finished_rows
 
 __all__ = ["evaluate_models", "error_stats"]
 
@@ -56,8 +57,7 @@ def evaluate_models(dataset: str | os.PathLike[str], models: list[str], *,
     full frame.
     """
     with h5py.File(dataset, "r") as f:
-        done = f["done"][:] if "done" in f else np.ones(len(f["poses"]), bool)
-        rows = np.flatnonzero(done)
+        rows = finished_rows(f)
         if limit is not None:
             rows = rows[:limit]
         holos = f["holograms"]

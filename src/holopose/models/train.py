@@ -27,6 +27,7 @@ from torch import nn
 from holopose.models.registry import ARCHITECTURES, ZModel, standardise_crops
 from holopose.models.store import git_commit, save_model
 from holopose.optics.setup import SetUp
+from holopose.simulate.dataset import finished_rows
 
 __all__ = ["TrainConfig", "RECIPES", "CropBank", "SimulatedCrops", "train", "log_cosh",
            "model_from_checkpoint", "recalibrate_batchnorm", "init_provenance"]
@@ -110,9 +111,9 @@ class CropBank:
         with h5py.File(path, "r") as f:
             if "holograms" not in f or "poses" not in f:
                 raise ValueError(f"{path} is not a holopose dataset (no /holograms, /poses)")
-            done = f["done"][:] if "done" in f else np.ones(len(f["poses"]), bool)
-            self.holograms = torch.from_numpy(f["holograms"][:][done])
-            self.z_um = torch.from_numpy(f["poses"]["z_um"][done].astype(np.float32))
+            rows = finished_rows(f)
+            self.holograms = torch.from_numpy(f["holograms"][:][rows])
+            self.z_um = torch.from_numpy(f["poses"]["z_um"][rows].astype(np.float32))
             self.setup = json.loads(f.attrs["setup"]) if "setup" in f.attrs else {}
         h, w = self.holograms.shape[-2:]
         if h < crop or w < crop:

@@ -30,7 +30,7 @@ from holopose.pattern.frame import Pose
 from holopose.simulate.hologram import simulate_batch
 
 __all__ = ["DatasetSpec", "PRESETS", "preset", "sample_poses", "write_dataset",
-           "merge_shards", "read_dataset_info", "shard_path", "POSE_DTYPE"]
+           "merge_shards", "read_dataset_info", "finished_rows", "shard_path", "POSE_DTYPE"]
 
 POSE_FIELDS = ("x_um", "y_um", "z_um", "alpha_rad", "beta_rad", "gamma_rad", "piston_um")
 POSE_DTYPE = np.dtype([(name, "<f8") for name in POSE_FIELDS])
@@ -364,6 +364,13 @@ def merge_shards(out: str | os.PathLike[str], shards: Iterable[str | os.PathLike
         part.unlink(missing_ok=True)
         raise
     return out
+
+
+def finished_rows(f: h5py.File) -> np.ndarray:
+    """Indices of the frames of an open dataset that were written (all of them when the file
+    has no ``done`` mask, e.g. one written by another tool)."""
+    done = f["done"][:] if "done" in f else np.ones(len(f["poses"]), bool)
+    return np.flatnonzero(done)
 
 
 def read_dataset_info(path: str | os.PathLike[str]) -> dict:
