@@ -279,6 +279,16 @@ def _restore_init_from(model: ZModel, ckpt: dict[str, Any]) -> None:
         model.metadata["init_from"] = init_from
 
 
+def _run_metadata(config: TrainConfig, setup: SetUp, *, epochs_completed: int
+                  ) -> dict[str, Any]:
+    """What a trained model records of its run (beside the architecture and normalisation)."""
+    return {"setup": setup.to_dict(), "train_data": config.train_data,
+            "val_data": config.val_data, "recipe": config.to_dict(),
+            "epochs_completed": epochs_completed, "git_commit": git_commit(),
+            "loss": "log-cosh", "optimizer": "Adam",
+            "batchnorm": "recalibrated on training crops at the final weights"}
+
+
 def train(config: TrainConfig, *, resume: bool = True, progress: bool = True,
           on_epoch: Callable[[int, dict[str, float]], None] | None = None) -> Path:
     """Train (or resume) a run; returns the saved model's weights path."""
@@ -399,12 +409,8 @@ def train(config: TrainConfig, *, resume: bool = True, progress: bool = True,
     if rank == 0:
         recalibrate_batchnorm(model, train_src, samples=min(2048, 64 * config.batch_size),
                               device=device)
-        model.metadata.update({
-            "setup": setup.to_dict(), "train_data": config.train_data,
-            "val_data": config.val_data, "recipe": config.to_dict(), "git_commit": git_commit(),
-            "loss": "log-cosh", "optimizer": "Adam", "world_size": world,
-            "epochs_completed": config.epochs,
-            "batchnorm": "recalibrated on training crops at the final weights"})
+        model.metadata.update(_run_metadata(config, setup, epochs_completed=config.epochs))
+        model.metadata["world_size"] = world
         save_model(model, weights)
         _plot(log_path, out / "loss.png")
     if distributed:
@@ -431,11 +437,7 @@ def model_from_checkpoint(out: str | os.PathLike[str], *, save: bool = True) -> 
     model.eval()
     if save:
         _restore_init_from(model, ckpt)
-        model.metadata.update({"setup": setup.to_dict(), "train_data": config.train_data,
-                               "val_data": config.val_data, "recipe": config.to_dict(),
-                               "epochs_completed": int(ckpt["epoch"]) + 1,
-                               "git_commit": git_commit(), "loss": "log-cosh",
-                               "optimizer": "Adam", "batchnorm": "recalibrated on 2048 "
-                               "training crops at the final weights"})
+        model.metadata.update(_run_metadata(config, setup,
+                                            epochs_completed=int(ckpt["epoch"]) + 1))
         save_model(model, out / "model")
     return model

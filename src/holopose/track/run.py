@@ -56,7 +56,7 @@ def run_tracking(source: Iterable[Frame], tracker: Tracker, *, sinks: Sequence[A
                 break
             if frame.image is None:
                 record = blank_record(frame.index, frame.t_s, "error", frame.error)
-                tracker.counts["error"] += 1
+                tracker.note_error()
                 errors.append(frame.error)
             else:
                 t0 = time.perf_counter()
@@ -66,7 +66,7 @@ def run_tracking(source: Iterable[Frame], tracker: Tracker, *, sinks: Sequence[A
                     times.setdefault(pose.mode, []).append(pose.time_ms)
                 except (ValueError, TypeError) as exc:
                     record = blank_record(frame.index, frame.t_s, "error", str(exc))
-                    tracker.counts["error"] += 1
+                    tracker.note_error()
                     errors.append(str(exc))
                 track_s += time.perf_counter() - t0
             for sink in sinks:

@@ -121,6 +121,11 @@ class Tracker:
         self.rereads_corrected = 0
         self.reset()
 
+    def note_error(self) -> None:
+        """Count a frame that could not be measured (unreadable, or refused by :meth:`update`);
+        the stream's history is kept, so the next good frame is tracked from the last pose."""
+        self.counts["error"] += 1
+
     def reset(self) -> None:
         """Forget the stream's history: the next frame is measured absolutely."""
         self._history: list[_State] = []
