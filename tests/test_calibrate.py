@@ -53,6 +53,29 @@ def test_calibration_is_increasing_so_the_median_commutes():
     assert cal.apply(200.0) - 200.0 == pytest.approx(cal.offset_um[-1])
 
 
+def test_cross_validation_passes_over_spacings_that_would_fold_z():
+    # A model that saturates and turns back above 70 um: its predictions there fold onto
+    # 60..70 um. Fine knots follow the fold (Z decreasing with the prediction); they must be
+    # passed over in the automatic choice, and refused when asked for.
+    rng = np.random.default_rng(5)
+    t = rng.uniform(-90, 90, 3000)
+    p = np.where(t < 70, t, 70 - 0.5 * (t - 70)) + rng.normal(0, 0.3, t.size)
+    cal, rep = fit_calibration(p, t, z_range_um=(-92.5, 92.5))
+    cv = rep["cv_rmse_um"]
+    assert set(rep["not_monotone"]) >= {"2.5", "5"}
+    assert all(v <= 0 for v in rep["not_monotone"].values())
+    assert f"{rep['knot_um']:g}" not in rep["not_monotone"]
+    # The chosen spacing is the best cross-validated one among those left.
+    left = [k for k in cv if k != "none" and k not in rep["not_monotone"]]
+    assert cv[f"{rep['knot_um']:g}"] == min(cv[k] for k in left)
+    assert (np.diff(cal.apply(np.linspace(-120, 120, 2001))) > 0).all()
+    with pytest.raises(ValueError, match="would not increase"):
+        fit_calibration(p, t, z_range_um=(-92.5, 92.5), knot_um=2.5)
+    # A model that folds everywhere leaves no candidate, and says why.
+    with pytest.raises(ValueError, match="no knot spacing"):
+        fit_calibration(-t, t, z_range_um=(-92.5, 92.5))
+
+
 def test_bad_calibrations_are_refused():
     with pytest.raises(ValueError, match="would not increase"):
         ZCalibration(np.array([0.0, 1.0, 2.0]), np.array([0.0, -1.5, 0.0]))

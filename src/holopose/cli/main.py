@@ -542,10 +542,13 @@ def calibrate_z(model: str, dataset: str, out: str, knot_um: float | None, grid:
     rep = calibrate_model(model, dataset, out, knot_um=knot_um, grid=grid, limit=limit,
                           progress=not as_json)
     cv = ", ".join(f"{k}: {v:.3f}" for k, v in rep["cv_rmse_um"].items())
+    folded = rep.get("not_monotone") or {}
+    passed = (f"; passed over, since Z would not increase: {', '.join(folded)} um"
+              if folded else "")
     _emit(as_json, rep, f"calibrated {model} on {rep['n_frames']} frames: RMSE "
                         f"{rep['rmse_before_um']:.3f} -> {rep['rmse_after_um']:.3f} um (knots "
-                        f"every {rep['knot_um']:g} um; cross-validated RMSE by spacing: {cv})"
-                        f"\nwrote {rep['out']}")
+                        f"every {rep['knot_um']:g} um; cross-validated RMSE by spacing: {cv}"
+                        f"{passed})\nwrote {rep['out']}")
 
 
 # ---------------------------------------------------------------------------------- export

@@ -118,7 +118,9 @@ def fit_calibration(z_pred_um: Any, z_true_um: Any, *, z_range_um: tuple[float, 
         groups: (N,) frame of each pair (crops of one frame stay in one fold); default each
             pair its own frame.
         knot_um: knot spacing, um; None picks among :data:`KNOT_CANDIDATES_UM` by ``folds``-fold
-            cross-validation (RMSE of the held-out pairs).
+            cross-validation (RMSE of the held-out pairs), passing over spacings whose fit
+            would not keep Z increasing (listed in the report's ``not_monotone`` with their
+            lowest slope).
         smooth: curvature penalty, relative to the pairs per knot.
 
     Returns:
@@ -126,8 +128,8 @@ def fit_calibration(z_pred_um: Any, z_true_um: Any, *, z_range_um: tuple[float, 
         for no correction, and the in-sample RMSE before and after.
 
     Raises:
-        ValueError: mismatched or non-finite inputs, too few frames, or a fit that would not
-            keep Z increasing.
+        ValueError: mismatched or non-finite inputs, too few frames, or no fit (the asked-for
+            spacing, or any candidate) that would keep Z increasing.
     """
     p = np.asarray(z_pred_um, dtype=np.float64).ravel()
     t = np.asarray(z_true_um, dtype=np.float64).ravel()
@@ -168,12 +170,28 @@ def fit_calibration(z_pred_um: Any, z_true_um: Any, *, z_range_um: tuple[float, 
         if not (spacing > 0 and math.isfinite(spacing)):
             raise ValueError(f"knot_um must be > 0, got {spacing}")
         cv[f"{spacing:g}"] = cv_rmse(spacing)
-    best = min(candidates, key=lambda s: cv[f"{s:g}"])
-    knots = _knots((lo, hi), best)
-    calibration = ZCalibration(knots, _fit_offsets(p, resid, knots, smooth))
+    # Candidates from the best cross-validated one down; a fit that would not keep Z
+    # increasing is passed over when the spacing was not asked for (and refused when it was).
+    refused: dict[str, float] = {}
+    calibration = None
+    for spacing in sorted(candidates, key=lambda s: cv[f"{s:g}"]):
+        knots = _knots((lo, hi), spacing)
+        offsets = _fit_offsets(p, resid, knots, smooth)
+        slopes = 1.0 + np.diff(offsets) / np.diff(knots)
+        if knot_um is None and not (slopes > 0).all():
+            refused[f"{spacing:g}"] = round(float(slopes.min()), 4)
+            continue
+        best, calibration = spacing, ZCalibration(knots, offsets)
+        break
+    if calibration is None:
+        raise ValueError(f"no knot spacing among {', '.join(f'{s:g}' for s in candidates)} um "
+                         f"keeps the calibrated Z increasing with the predicted Z (lowest "
+                         f"slopes {refused}): the model maps distinct Z onto one prediction "
+                         f"somewhere, which no monotone correction can undo")
     after = calibration.apply(p) - t
     report = {"knot_um": best, "smooth": smooth, "folds": folds, "n_pairs": int(p.size),
               "n_frames": int(len(frames)), "cv_rmse_um": {k: round(v, 4) for k, v in cv.items()},
+              "not_monotone": refused,
               "rmse_before_um": round(float(np.sqrt((resid ** 2).mean())), 4),
               "rmse_after_um": round(float(np.sqrt((after ** 2).mean())), 4)}
     return calibration, report
