@@ -542,7 +542,7 @@ def calibrate_z(model: str, dataset: str, out: str, knot_um: float | None, grid:
     rep = calibrate_model(model, dataset, out, knot_um=knot_um, grid=grid, limit=limit,
                           progress=not as_json)
     cv = ", ".join(f"{k}: {v:.3f}" for k, v in rep["cv_rmse_um"].items())
-    folded = rep.get("not_monotone") or {}
+    folded = rep["not_monotone"]
     passed = (f"; passed over, since Z would not increase: {', '.join(folded)} um"
               if folded else "")
     _emit(as_json, rep, f"calibrated {model} on {rep['n_frames']} frames: RMSE "

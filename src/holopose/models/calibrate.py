@@ -33,6 +33,11 @@ __all__ = ["ZCalibration", "fit_calibration", "calibration_pairs", "calibrate_mo
 KNOT_CANDIDATES_UM = (2.5, 5.0, 10.0, 20.0, 40.0)
 
 
+def _lowest_slope(knots: np.ndarray, offsets: np.ndarray) -> float:
+    """The smallest dZ/dp of ``p + offset(p)`` over the knot intervals (> 0: Z increases)."""
+    return float((1.0 + np.diff(offsets) / np.diff(knots)).min())
+
+
 @dataclass(frozen=True)
 class ZCalibration:
     """``z = p + offset(p)``: offsets (um) at the knots (um, increasing), linear between them,
@@ -51,10 +56,10 @@ class ZCalibration:
             raise ValueError("calibration knots and offsets must be finite")
         if not (np.diff(k) > 0).all():
             raise ValueError("calibration knots must be strictly increasing")
-        slopes = 1.0 + np.diff(o) / np.diff(k)
-        if not (slopes > 0).all():
+        slope = _lowest_slope(k, o)
+        if not slope > 0:
             raise ValueError(f"the calibrated Z would not increase with the predicted Z (slope "
-                             f"down to {slopes.min():.3f}); refit with wider knots")
+                             f"down to {slope:.3f}); refit with wider knots")
         object.__setattr__(self, "knots_um", k)
         object.__setattr__(self, "offset_um", o)
 
@@ -177,9 +182,9 @@ def fit_calibration(z_pred_um: Any, z_true_um: Any, *, z_range_um: tuple[float, 
     for spacing in sorted(candidates, key=lambda s: cv[f"{s:g}"]):
         knots = _knots((lo, hi), spacing)
         offsets = _fit_offsets(p, resid, knots, smooth)
-        slopes = 1.0 + np.diff(offsets) / np.diff(knots)
-        if knot_um is None and not (slopes > 0).all():
-            refused[f"{spacing:g}"] = round(float(slopes.min()), 4)
+        slope = _lowest_slope(knots, offsets)
+        if knot_um is None and not slope > 0:
+            refused[f"{spacing:g}"] = round(slope, 4)
             continue
         best, calibration = spacing, ZCalibration(knots, offsets)
         break
