@@ -288,6 +288,60 @@ def test_folded_forward_is_the_network_as_drawn(blocks, share):
         assert torch.allclose(replaced, net.reference_forward(x), atol=1e-10, rtol=1e-9)
 
 
+@pytest.mark.parametrize("blocks,share,modes", [(1, 0, None), (2, 1, None), (2, 0, 5)])
+def test_frozen_copy_is_the_network_as_drawn(blocks, share, modes):
+    """FrozenGedanken folds the tail (mixes, last 1x1 convolution, BatchNorm, first linear
+    layer) into one matrix and precomputes the full-grid spectral weights; in float64 it must
+    give the module-by-module network's outputs, at batch 1 (its own path) and batch 3."""
+    from holopose.models.gedanken import FrozenGedanken, GedankenRegressor
+    torch.manual_seed(1)
+    net = GedankenRegressor(size=32, width=4, blocks=blocks, share_first=share, modes=modes,
+                            pool=4).double()
+    for p in net.parameters():
+        torch.nn.init.normal_(p, std=0.3)
+    bn = net.head[1]
+    bn.running_mean.normal_()
+    bn.running_var.uniform_(0.5, 2.0)   # non-trivial statistics, so the fold is exercised
+    with pytest.raises(ValueError, match="eval mode"):
+        FrozenGedanken(net)
+    net.eval()
+    frozen = net.frozen()
+    assert not list(frozen.parameters()) and not frozen.state_dict()
+    for batch in (1, 3):
+        x = torch.randn(batch, 1, 32, 32, dtype=torch.float64)
+        with torch.no_grad():
+            assert torch.allclose(frozen(x), net.reference_forward(x), atol=1e-12, rtol=1e-10)
+    with pytest.raises(ValueError, match="expected input"):
+        frozen(torch.randn(1, 1, 16, 16, dtype=torch.float64))
+
+
+def test_zmodel_freeze_follows_the_weights(tmp_path):
+    model = ZModel("tinygedanken-1", (-50.0, 50.0))
+    for p in model.net.parameters():
+        torch.nn.init.normal_(p, std=0.05)
+    save_model(model, tmp_path / "m")
+    loaded = load_model(tmp_path / "m")
+    assert loaded.is_frozen and not loaded.training
+    assert loaded.inference_network is not loaded.net
+    x = torch.randn(2, 1, 128, 128)
+    with torch.no_grad():
+        assert torch.allclose(loaded(x), loaded.net(x), atol=1e-4)
+        # an in-place edit (as load_state_dict makes) moves a version counter: rebuilt
+        loaded.net.head[-1].bias.add_(0.25)
+        assert torch.allclose(loaded(x), loaded.net(x), atol=1e-4)
+    crops = np.random.default_rng(0).integers(0, 255, (3, 128, 128), dtype=np.uint8)
+    z_frozen = loaded.predict_crops(crops)
+    # training drops the copy and runs the trainable module, with gradients
+    loaded.train()
+    assert not loaded.is_frozen
+    assert np.allclose(z_frozen, loaded.predict_crops(crops), atol=1e-3)  # um, half-range 50
+    loaded(x).sum().backward()
+    assert loaded.net.head[-1].bias.grad is not None
+    assert loaded.freeze().is_frozen and not loaded.training
+    # the other architectures have no frozen form; freeze() leaves them as they are
+    assert not ZModel("mobilenet", (0.0, 1.0)).freeze().is_frozen
+
+
 def test_warm_start_from_a_model(bank, tmp_path):
     first = train(smoke_config(bank, tmp_path / "a", epochs=1), progress=False)
     start = load_model(first)

@@ -79,40 +79,61 @@ def _latency(fn, repeats: int, warmup: int = 5, budget_s: float = 20.0) -> float
 
 
 def bench_z(models: list[str], *, repeats: int = 50, device: str = "cpu", onnx: bool = True,
-            compile: bool = True, batch: int = 64) -> dict[str, Any]:
+            compile: bool = True, batch: int = 64, tune_malloc: bool = True,
+            warmup: int = 50) -> dict[str, Any]:
     """Paper Table 2 side by side: batch-1 latency and batched throughput per architecture
     (eager, torch.compile, ONNX Runtime), plus the classical autofocus and the Talbot-phase Z
     on one hologram.
 
-    Untrained networks are timed (speed does not depend on the weights). Times in ms.
+    Untrained networks are timed (speed does not depend on the weights), frozen for inference
+    as :func:`holopose.load_model` returns them (``eager_ms``; ``module_ms`` is the trainable
+    module's own forward). ``tune_malloc`` first applies
+    :func:`holopose.runtime.tune_allocator` (False: the C library's defaults, whose page
+    faults the record counts per call as ``eager_faults_per_call``). ``warmup`` batch-1 calls
+    precede each timing. Times in ms.
     """
     import tempfile
 
     from holopose.focus.search import autofocus
     from holopose.models.registry import ARCHITECTURES, ZModel
+    from holopose.runtime import allocator_state, minor_page_faults, tune_allocator
     from holopose.simulate import simulate_hologram
 
+    if tune_malloc:
+        allocator = tune_allocator()
+    else:  # this process may have tuned it before; say so rather than claim the defaults
+        allocator = allocator_state() or {"applied": False, "allocator": "default"}
     rows = []
     for arch in models:
         if arch not in ARCHITECTURES:
             raise ValueError(f"unknown architecture {arch!r}")
-        model = ZModel(arch, (-92.5, 92.5)).eval().to(device)
+        model = ZModel(arch, (-92.5, 92.5)).to(device).freeze()
         size = model.input_size
         x1 = torch.randn(1, 1, size, size, device=device)
         xb = torch.randn(batch if size <= 128 else 4, 1, size, size, device=device)
         sync = torch.cuda.synchronize if device.startswith("cuda") else (lambda: None)
-        row: dict[str, Any] = {"model": arch, "input": size,
+        row: dict[str, Any] = {"model": arch, "input": size, "frozen": model.is_frozen,
                                "parameters": sum(p.numel() for p in model.parameters())}
         with torch.inference_mode():
-            row["eager_ms"] = 1e3 * _latency(lambda: (model(x1), sync()), repeats)
+            row["eager_ms"] = 1e3 * _latency(lambda: (model(x1), sync()), repeats,
+                                             warmup=warmup)
+            calls = 10 if row["eager_ms"] < 100 else 2
+            faults = minor_page_faults()
+            for _ in range(calls):
+                model(x1)
+            row["eager_faults_per_call"] = (minor_page_faults() - faults) / calls
+            if model.is_frozen:
+                row["module_ms"] = 1e3 * _latency(lambda: (model.net(x1), sync()), repeats,
+                                                  warmup=warmup)
             tb = _latency(lambda: (model(xb), sync()), max(3, repeats // 10), warmup=2)
             row["eager_batch"] = len(xb)
             row["eager_throughput_per_s"] = len(xb) / tb
             if compile:
                 try:
-                    compiled = torch.compile(model.net, dynamic=False)
+                    compiled = torch.compile(model.inference_network, dynamic=False)
                     compiled(x1)
-                    row["compile_ms"] = 1e3 * _latency(lambda: (compiled(x1), sync()), repeats)
+                    row["compile_ms"] = 1e3 * _latency(lambda: (compiled(x1), sync()), repeats,
+                                                       warmup=warmup)
                 except Exception as exc:  # a missing compiler must not end the benchmark
                     row["compile_error"] = f"{type(exc).__name__}: {str(exc)[:120]}"
         if onnx and device == "cpu":
@@ -130,7 +151,8 @@ def bench_z(models: list[str], *, repeats: int = 50, device: str = "cpu", onnx: 
                     opts.intra_op_num_threads = torch.get_num_threads()
                     sess = ort.InferenceSession(path, opts, providers=["CPUExecutionProvider"])
                     feed = {"crops": x1.cpu().numpy()}
-                    row["onnx_ms"] = 1e3 * _latency(lambda: sess.run(None, feed), repeats)
+                    row["onnx_ms"] = 1e3 * _latency(lambda: sess.run(None, feed), repeats,
+                                                    warmup=warmup)
             except Exception as exc:
                 row["onnx_error"] = f"{type(exc).__name__}: {str(exc)[:120]}"
         rows.append(row)
@@ -145,20 +167,23 @@ def bench_z(models: list[str], *, repeats: int = 50, device: str = "cpu", onnx: 
     from holopose.pattern.lobes import LobeMeter
     meter = LobeMeter(setup)
     talbot_ms = 1e3 * _latency(lambda: meter.measure(holo), max(5, repeats // 2), warmup=2)
-    lines = ["| model | input | parameters | eager batch-1 (ms) | compile batch-1 (ms) | "
-             "ONNX Runtime batch-1 (ms) | eager throughput (crops/s) | x faster than "
-             "classical |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    lines = ["| model | input | parameters | eager batch-1 (ms) | trainable module batch-1 "
+             "(ms) | compile batch-1 (ms) | ONNX Runtime batch-1 (ms) | eager throughput "
+             "(crops/s) | x faster than classical |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    nan = float("nan")
     for r in rows:
         best = min(v for k, v in r.items() if k in ("eager_ms", "compile_ms", "onnx_ms"))
         lines.append(f"| {r['model']} | {r['input']} | {r['parameters']:,} | "
-                     f"{r['eager_ms']:.2f} | {r.get('compile_ms', float('nan')):.2f} | "
-                     f"{r.get('onnx_ms', float('nan')):.2f} | "
+                     f"{r['eager_ms']:.2f} | {r.get('module_ms', r['eager_ms']):.2f} | "
+                     f"{r.get('compile_ms', nan):.2f} | {r.get('onnx_ms', nan):.2f} | "
                      f"{r['eager_throughput_per_s']:.0f} | {classical_ms / best:.0f} |")
     lines.append(f"| talbot (lattice lobes, +-180 um, not learned) | 1024 | - | "
-                 f"{talbot_ms:.2f} | - | - | - | {classical_ms / talbot_ms:.0f} |")
+                 f"{talbot_ms:.2f} | - | - | - | - | {classical_ms / talbot_ms:.0f} |")
     lines.append(f"| classical autofocus (+-250 um, {res.evaluations} planes) | 1024 | - | "
-                 f"{classical_ms:.0f} | - | - | - | 1 |")
+                 f"{classical_ms:.0f} | - | - | - | - | 1 |")
     return {"benchmark": "z", "device": device, "threads": torch.get_num_threads(),
+            "allocator": allocator,
             "rows": rows, "classical_ms": classical_ms, "talbot_ms": talbot_ms,
             "classical_evaluations":
             res.evaluations, "table": "\n".join(lines), "torch": torch.__version__}

@@ -622,7 +622,9 @@ def track(source: str, out: str, serve: str | None, reread_every: int, max_frame
     .avi, ...), sim:lissajous?frames=N&seed=S (a simulated live stream), or camera:CTI_FILE
     (GenICam through harvesters).
     """
+    from holopose.runtime import tune_allocator
     from holopose.track import CsvSink, JsonLinesSink, Tracker, open_source, run_tracking
+    tune_allocator()  # frame by frame: keep freed buffers rather than re-fault fresh pages
     out_path = Path(out)
     if out_path.exists() and not overwrite:
         raise FileExistsError(f"{out} exists; pass --overwrite to replace it")
@@ -762,15 +764,23 @@ def bench_simulate_cmd(size: int, repeats: int, device: str, as_json: bool) -> N
 @click.option("--device", default="cpu", show_default=True)
 @click.option("--no-onnx", is_flag=True)
 @click.option("--no-compile", is_flag=True)
+@click.option("--default-malloc", is_flag=True,
+              help="Keep the C library's allocator settings (default: holopose.runtime."
+                   "tune_allocator(), which keeps freed blocks and so avoids page faults).")
+@click.option("--warmup", type=int, default=50, show_default=True,
+              help="Batch-1 calls before each timing.")
 @_json_opt
 @_friendly
 def bench_z_cmd(models: str, repeats: int, device: str, no_onnx: bool, no_compile: bool,
-                as_json: bool) -> None:
+                default_malloc: bool, warmup: int, as_json: bool) -> None:
     """Z speed: batch-1 latency and throughput per model (eager, compile, ONNX), classical."""
     from holopose.bench import bench_z
     rec = bench_z(models.split(","), repeats=repeats, device=device, onnx=not no_onnx,
-                  compile=not no_compile)
-    _emit(as_json, rec, rec["table"])
+                  compile=not no_compile, tune_malloc=not default_malloc, warmup=warmup)
+    alloc = rec["allocator"]
+    _emit(as_json, rec, rec["table"] + f"\nallocator: {alloc['allocator']}, tuned: "
+                        f"{alloc['applied']}; page faults per batch-1 call: " + ", ".join(
+                            f"{r['model']} {r['eager_faults_per_call']:.0f}" for r in rec["rows"]))
 
 
 @bench.command("xy")
@@ -808,6 +818,8 @@ def bench_pipeline_cmd(frames: int, repeats: int, threads: int | None, reread_ev
                        as_json: bool) -> None:
     """Tracking and full absolute measurement: time per 1024 x 1024 frame against one FFT."""
     from holopose.bench import bench_pipeline
+    from holopose.runtime import tune_allocator
+    tune_allocator()  # as `holopose track` does
     rec = bench_pipeline(frames=frames, repeats=repeats, threads=threads,
                          reread_every=reread_every, progress=not as_json)
     modes = ", ".join(f"{k} {v:.1f} ms (x{rec['mode_counts_per_pass'][k]})"

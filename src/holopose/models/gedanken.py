@@ -17,7 +17,7 @@ from typing import Any
 import torch
 from torch import nn
 
-__all__ = ["SpectralHadamard", "SPAFLayer", "SPAFBlock", "GedankenRegressor"]
+__all__ = ["SpectralHadamard", "SPAFLayer", "SPAFBlock", "GedankenRegressor", "FrozenGedanken"]
 
 
 class _WeightCache:
@@ -268,6 +268,11 @@ class GedankenRegressor(nn.Module):
             return nn.functional.avg_pool2d(x, k)
         return self.pool(x)
 
+    def frozen(self) -> "FrozenGedanken":
+        """An inference-only copy with the weight-only terms precomputed (see
+        :class:`FrozenGedanken`); the network must be in eval mode."""
+        return FrozenGedanken(self)
+
     def reference_forward(self, x: torch.Tensor) -> torch.Tensor:
         """The network as drawn (each module in order, no folding): the definition that
         :meth:`forward` computes faster; kept for tests."""
@@ -281,6 +286,121 @@ class GedankenRegressor(nn.Module):
                 z = z + layer.act(y + layer.pointwise(z))
             h = h + block.mix(z)
         return self.head(self.pool(self.last(h))).squeeze(1)
+
+
+class FrozenGedanken(nn.Module):
+    """An inference-only copy of a :class:`GedankenRegressor`, with every term that depends on
+    the weights alone computed once, when it is built.
+
+    - the coordinate channels' share of the lift, (2W, S*S);
+    - each spectral layer's complex weights on the whole rfft2 grid (C, S, S/2 + 1), so that a
+      layer's spectral product is one pass over its spectrum; the 1x1 convolution's bias rides
+      on the DC mode (C,);
+    - everything after the pooling up to the head's hidden layer -- the last block's 1x1
+      convolution and its residual, the last 1x1 convolution, the BatchNorm (its running
+      statistics) and the first linear layer -- is one affine map of the pooled features, folded
+      in float64: hidden = A pool(z) + B pool(h) + c.
+
+    It computes what ``net.eval()`` computes (a test checks it against
+    :meth:`GedankenRegressor.reference_forward`), has no parameters and records no gradients. It
+    does not follow later changes of the source's weights: build it again after them
+    (:meth:`holopose.models.registry.ZModel.freeze` does so by itself when it sees them).
+
+    Input (B, 1, S, S) standardised crops, output (B,) normalised Z, like the source.
+    """
+
+    def __init__(self, net: GedankenRegressor):
+        super().__init__()
+        if net.head[1].training or not net.head[1].track_running_stats:
+            raise ValueError("freeze a GedankenRegressor in eval mode (its BatchNorm must use "
+                             "running statistics)")
+        self.size, self.width = net.size, net.width
+        with torch.no_grad():
+            first, act, second = net.lift
+            dtype, device = first.weight.dtype, first.weight.device
+            coords = _coords(self.size, device, dtype).reshape(2, -1)
+            self.coord_term = torch.addmm(first.bias[:, None], first.weight[:, 1:], coords)
+            self.lift_x = first.weight[:, :1].clone()
+            self.lift_act = act.weight.clone()
+            self.lift2_w, self.lift2_b = second.weight.clone(), second.bias.clone()
+            self.layers: list[tuple[torch.Tensor, ...]] = []
+            for block in net.blocks:
+                for layer in block.layers:
+                    sp = layer.spectral
+                    self.layers.append((sp.full_grid_weight().clone(),
+                                        layer.pointwise.bias * math.sqrt(sp.size * sp.size),
+                                        layer.pointwise.weight.clone(), layer.act.weight.clone()))
+            self.mixes = [(b.mix.weight.clone(), b.mix.bias.clone()) for b in net.blocks]
+            self.pool_side = net.pool.output_size if isinstance(net.pool.output_size, int) \
+                else net.pool.output_size[0]
+            self._fold_tail(net)
+
+    def _fold_tail(self, net: GedankenRegressor) -> None:
+        _, bn, lin, hidden_act, out_lin = net.head
+        f64 = torch.float64
+        w, p = self.width, self.pool_side * self.pool_side
+        scale = bn.weight.to(f64) / torch.sqrt(bn.running_var.to(f64) + bn.eps)
+        shift = bn.bias.to(f64) - bn.running_mean.to(f64) * scale
+        g = (lin.weight.to(f64) * scale).reshape(-1, w, p)          # (hidden, W, P) on last(u)
+        last_w, last_b = net.last.weight.to(f64), net.last.bias.to(f64)
+        mix_w, mix_b = (t.to(f64) for t in self.mixes[-1])
+        on_u = torch.einsum("jcp,cd->jdp", g, last_w)                 # on u = mix(pz) + ph + b
+        on_pz = torch.einsum("jdp,de->jep", on_u, mix_w)
+        const = (lin.bias.to(f64) + lin.weight.to(f64) @ shift
+                 + torch.einsum("jcp,c->j", g, last_b) + torch.einsum("jdp,d->j", on_u, mix_b))
+        dtype = lin.weight.dtype
+        # (2 W P, hidden): one matrix product takes [pool(z), pool(h)] to the hidden layer
+        self.tail_w = torch.cat([on_pz.flatten(1), on_u.flatten(1)], dim=1).T.contiguous() \
+            .to(dtype)
+        self.tail_b = const.to(dtype)
+        self.hidden_act = hidden_act.weight.detach().clone()
+        self.out_w = out_lin.weight.detach().T.contiguous().clone()
+        self.out_b = out_lin.bias.detach().clone()
+
+    def _apply(self, fn, recurse=True):  # noqa: ANN001 -- nn.Module's signature
+        # The folded tensors are plain attributes (not parameters or buffers, so that they
+        # never reach a state dict); move them with the module.
+        for name, value in list(vars(self).items()):
+            if isinstance(value, torch.Tensor):
+                setattr(self, name, fn(value))
+        self.layers = [tuple(fn(t) for t in layer) for layer in self.layers]
+        self.mixes = [tuple(fn(t) for t in mix) for mix in self.mixes]
+        return super()._apply(fn, recurse)
+
+    def _spaf(self, z: torch.Tensor, layer: tuple[torch.Tensor, ...]) -> torch.Tensor:
+        weight, dc, pointwise, slope = layer
+        b, c, h, w = z.shape
+        spec = torch.fft.rfft2(z, norm="ortho").mul_(weight)
+        spec[..., 0, 0].add_(dc)
+        y = torch.fft.irfft2(spec, s=(h, w), norm="ortho")
+        if b == 1:  # a plain matrix product accumulates in place; baddbmm_ goes via a copy
+            y.view(c, h * w).addmm_(pointwise, z.view(c, h * w))
+        else:
+            y.view(b, c, h * w).baddbmm_(pointwise.expand(b, -1, -1), z.reshape(b, c, h * w))
+        return torch.prelu(y, slope).add_(z)
+
+    def _pool(self, x: torch.Tensor) -> torch.Tensor:
+        if x.shape[-1] % self.pool_side == 0:
+            return nn.functional.avg_pool2d(x, x.shape[-1] // self.pool_side)
+        return nn.functional.adaptive_avg_pool2d(x, self.pool_side)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if x.ndim != 4 or x.shape[1] != 1 or x.shape[-1] != self.size or x.shape[-2] != self.size:
+            raise ValueError(f"expected input (B, 1, {self.size}, {self.size}), got "
+                             f"{tuple(x.shape)}")
+        with torch.no_grad():
+            b, s = x.shape[0], self.size
+            h = torch.prelu(torch.addcmul(self.coord_term, self.lift_x, x.reshape(b, 1, s * s)),
+                            self.lift_act)
+            h = _mix(self.lift2_w, h.reshape(b, -1, s, s), bias=self.lift2_b)
+            layers = iter(self.layers)
+            for k, (mix_w, mix_b) in enumerate(self.mixes):
+                z = self._spaf(self._spaf(h, next(layers)), next(layers))
+                if k < len(self.mixes) - 1:
+                    h = _mix(mix_w, z, add=h, bias=mix_b)
+            pooled = torch.cat([self._pool(z).flatten(1), self._pool(h).flatten(1)], dim=1)
+            hidden = torch.prelu(torch.addmm(self.tail_b, pooled, self.tail_w), self.hidden_act)
+            return torch.addmm(self.out_b, hidden, self.out_w).squeeze(1)
 
 
 def parameter_table(model: nn.Module) -> list[tuple[str, int]]:

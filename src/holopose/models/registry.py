@@ -72,6 +72,10 @@ class ZModel(nn.Module):
         self.metadata = dict(metadata or {})
         cal = self.metadata.get("calibration")
         self.calibration = ZCalibration.from_dict(cal) if cal is not None else None
+        # The inference-only copy (see freeze()), kept out of the module tree so that it never
+        # reaches a state dict, with the stamps of the weights it was built from.
+        object.__setattr__(self, "_frozen", None)
+        object.__setattr__(self, "_frozen_stamps", None)
 
     @property
     def z_mid(self) -> float:
@@ -82,8 +86,50 @@ class ZModel(nn.Module):
         return 0.5 * (self.z_range_um[1] - self.z_range_um[0])
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """Standardised crops (B, 1, S, S) -> normalised Z (B,) (Z = z_mid + z_half * out)."""
+        """Standardised crops (B, 1, S, S) -> normalised Z (B,) (Z = z_mid + z_half * out).
+
+        In eval mode without autograd, a frozen model (:meth:`freeze`) runs its inference-only
+        copy; otherwise the network itself runs."""
+        if self._frozen is not None and not self.training and not torch.is_grad_enabled():
+            if self._weight_stamps() != self._frozen_stamps:
+                self.freeze()  # the weights moved (load_state_dict, an in-place edit, .to())
+            return self._frozen(x)
         return self.net(x)
+
+    def _weight_stamps(self) -> list[tuple[int, int, str]]:
+        return [(t._version, t.data_ptr(), str(t.device))
+                for t in (*self.net.parameters(), *self.net.buffers())]
+
+    def freeze(self) -> "ZModel":
+        """Precompute the network's weight-only terms for inference (eval mode, no autograd),
+        where the architecture allows it (the spectral networks:
+        :class:`~holopose.models.gedanken.FrozenGedanken`, about 20 % faster at batch 1 on a
+        CPU); a no-op for the others. Returns the model (now in eval mode).
+
+        The copy is rebuilt when the weights' tensors or their version counters change, and
+        dropped by ``train()``. An update that moves neither (the fused Adam step, in
+        torch 2.13) needs another ``freeze()``; training never uses the copy.
+        """
+        self.eval()
+        frozen = self.net.frozen() if hasattr(self.net, "frozen") else None
+        object.__setattr__(self, "_frozen", frozen)
+        object.__setattr__(self, "_frozen_stamps", self._weight_stamps())
+        return self
+
+    @property
+    def inference_network(self) -> nn.Module:
+        """What runs in eval mode without autograd: the frozen copy, else the network."""
+        return self._frozen if self._frozen is not None else self.net
+
+    @property
+    def is_frozen(self) -> bool:
+        """Whether inference runs the precomputed copy (see :meth:`freeze`)."""
+        return self._frozen is not None
+
+    def train(self, mode: bool = True) -> "ZModel":
+        if mode:
+            object.__setattr__(self, "_frozen", None)
+        return super().train(mode)
 
     def to_um(self, out: torch.Tensor) -> torch.Tensor:
         return self.z_mid + self.z_half * out
@@ -127,7 +173,7 @@ class ZModel(nn.Module):
         out = []
         for start in range(0, len(t), batch_size):
             x = standardise_crops(t[start:start + batch_size].to(device))
-            out.append(self.to_um(self.net(x)).cpu())
+            out.append(self.to_um(self(x)).cpu())
         self.train(was_training)
         z = torch.cat(out).double().numpy()
         if self.calibration is not None and not raw:

@@ -83,7 +83,8 @@ def shipped_models() -> dict[str, Path]:
 
 
 def load_model(name_or_path: str | os.PathLike[str], *, device: str | None = None) -> ZModel:
-    """A shipped model by name (e.g. "tinygedanken-1") or a saved model by path.
+    """A shipped model by name (e.g. "tinygedanken-1") or a saved model by path, in eval mode
+    and frozen for inference (:meth:`ZModel.freeze`).
 
     Raises:
         FileNotFoundError: no such model.
@@ -113,8 +114,7 @@ def load_model(name_or_path: str | os.PathLike[str], *, device: str | None = Non
         raise ValueError(f"{weights} does not hold {meta['arch']} weights (tensor names or "
                          f"shapes differ)")
     model.net.load_state_dict(state)
-    model.eval()
     if device:
         model.to(device)
-    return model
+    return model.freeze()
 
