@@ -342,6 +342,24 @@ def test_zmodel_freeze_follows_the_weights(tmp_path):
     assert not ZModel("mobilenet", (0.0, 1.0)).freeze().is_frozen
 
 
+def test_frozen_batchnorm_keeps_the_starting_statistics(bank, tmp_path):
+    """freeze_batchnorm: the run normalises with the population statistics measured once at
+    its starting weights, and keeps them (a run with batch statistics refreshes them)."""
+    from holopose.models.train import CropBank, recalibrate_batchnorm
+    first = train(smoke_config(bank, tmp_path / "a", epochs=1), progress=False)
+    frozen = load_model(train(smoke_config(bank, tmp_path / "b", epochs=3, init=str(first),
+                                           freeze_batchnorm=True), progress=False))
+    moving = load_model(train(smoke_config(bank, tmp_path / "c", epochs=3, init=str(first)),
+                              progress=False))
+    start = load_model(first)
+    recalibrate_batchnorm(start, CropBank(bank, 128), samples=2048, batch=4, seed=0)
+    stats = lambda m: m.net.head[1].running_mean  # noqa: E731
+    assert torch.allclose(stats(frozen), stats(start), atol=1e-5)
+    assert not torch.allclose(stats(moving), stats(start), atol=1e-5)
+    assert not torch.allclose(frozen.net.head[2].weight, start.net.head[2].weight)
+    assert frozen.metadata["recipe"]["freeze_batchnorm"] is True
+
+
 def test_warm_start_from_a_model(bank, tmp_path):
     first = train(smoke_config(bank, tmp_path / "a", epochs=1), progress=False)
     start = load_model(first)

@@ -436,7 +436,8 @@ def decode(file: str, z_um: float | None, period_um: float | None, code_bits: in
               show_default=True)
 @click.option("--epochs", type=int, default=None)
 @click.option("--batch-size", type=int, default=None)
-@click.option("--lr", type=float, default=None)
+@click.option("--lr", type=float, default=None, help="Starting learning rate (cosine decay).")
+@click.option("--lr-final", type=float, default=None, help="Final learning rate.")
 @click.option("--z-range-um", "z_range", default=None, help="Label range A:B (default: data's).")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--device", default="auto", show_default=True)
@@ -444,19 +445,25 @@ def decode(file: str, z_um: float | None, period_um: float | None, code_bits: in
 @click.option("--init", default="physics", show_default=True,
               help="Starting weights: physics (refocus filter bank), random, or a model name "
                    "or path of the same architecture and Z range (continue a finished run).")
+@click.option("--freeze-batchnorm", is_flag=True,
+              help="Normalise with fixed population statistics instead of batch statistics "
+                   "(for continuing a run: see TrainConfig.freeze_batchnorm).")
 @click.option("--no-resume", is_flag=True, help="Start afresh even if a checkpoint exists.")
 @_setup_opt
 @_json_opt
 @_friendly
 def train(arch: str, train_data: str, val_data: str, out: str, recipe: str,
-          epochs: int | None, batch_size: int | None, lr: float | None, z_range: str | None,
-          seed: int, device: str, threads: int, init: str, no_resume: bool,
-          setup_path: str | None, as_json: bool) -> None:
+          epochs: int | None, batch_size: int | None, lr: float | None, lr_final: float | None,
+          z_range: str | None, seed: int, device: str, threads: int, init: str,
+          freeze_batchnorm: bool, no_resume: bool, setup_path: str | None,
+          as_json: bool) -> None:
     """Train a Z model (resumes from OUT/checkpoint.pt). Multi-process: torchrun
     --nproc-per-node N -m holopose.cli.main train ..."""
     from holopose.models.train import RECIPES, TrainConfig, train as run_training
     params = dict(RECIPES[recipe])
-    for key, value in (("epochs", epochs), ("batch_size", batch_size), ("lr", lr)):
+    params["freeze_batchnorm"] = freeze_batchnorm
+    for key, value in (("epochs", epochs), ("batch_size", batch_size), ("lr", lr),
+                       ("lr_final", lr_final)):
         if value is not None:
             params[key] = value
     setup = _load_setup(setup_path)

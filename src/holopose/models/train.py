@@ -59,6 +59,13 @@ class TrainConfig:
             :func:`holopose.models.gedanken.physics_init`), "random", or a model (a name or a
             path, see :func:`holopose.load_model`) of the same architecture and Z range whose
             weights start the run (to continue a finished run with a new schedule).
+        freeze_batchnorm: keep the BatchNorm layers in eval mode while training: they
+            normalise with fixed population statistics (measured on the training crops at the
+            starting weights, or the starting model's) and only their scale and shift learn.
+            With batch statistics, a batch of 16 moves the shipped model's predictions by
+            4.6 um RMS, twice its error; frozen, the network trains the function it runs at
+            inference. Meant for continuing a run (``init`` a model); the statistics are
+            then not recalibrated, during or after the run.
     """
 
     arch: str = "tinygedanken-1"
@@ -77,6 +84,7 @@ class TrainConfig:
     device: str = "auto"
     threads: int = 0
     init: str = "physics"
+    freeze_batchnorm: bool = False
     setup: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -247,6 +255,13 @@ def recalibrate_batchnorm(model: ZModel, source: Any, *, samples: int = 2048, ba
     return len(layers)
 
 
+def _batchnorm_eval(model: nn.Module) -> None:
+    """Put the BatchNorm layers of a model in training mode back into eval mode."""
+    for m in model.modules():
+        if isinstance(m, nn.modules.batchnorm._BatchNorm):
+            m.eval()
+
+
 def _warm_start(model: ZModel, source: str) -> None:
     """Copy the weights of the model ``source`` (name or path) into ``model``, in place."""
     from holopose.models.store import load_model
@@ -333,6 +348,10 @@ def train(config: TrainConfig, *, resume: bool = True, progress: bool = True,
     elif config.init not in ("physics", "random"):
         _warm_start(model, config.init)
     model.to(device)
+    if config.freeze_batchnorm and ckpt is None:
+        # The statistics the whole run will normalise with: the population's at the start.
+        recalibrate_batchnorm(model, train_src, samples=2048, batch=config.batch_size,
+                              seed=config.seed, device=device)
     # fused: one kernel for all parameters instead of ~10 small ops per tensor per step
     opt = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay,
                            fused=True)
@@ -360,6 +379,8 @@ def train(config: TrainConfig, *, resume: bool = True, progress: bool = True,
             group["lr"] = lr
         gen = torch.Generator().manual_seed(config.seed * 1_000_003 + epoch * 131 + rank)
         net.train()
+        if config.freeze_batchnorm:
+            _batchnorm_eval(model)
         losses = []
         done = 0
         while done < per_rank:
@@ -376,8 +397,9 @@ def train(config: TrainConfig, *, resume: bool = True, progress: bool = True,
         train_loss = sum(losses) / per_rank
         # Running BatchNorm statistics lag behind the weights: refresh them on a few training
         # crops first, so the logged validation means what the saved model will do.
-        recalibrate_batchnorm(model, train_src, samples=8 * config.batch_size,
-                              batch=config.batch_size, seed=epoch, device=device)
+        if not config.freeze_batchnorm:
+            recalibrate_batchnorm(model, train_src, samples=8 * config.batch_size,
+                                  batch=config.batch_size, seed=epoch, device=device)
         vgen = torch.Generator().manual_seed(config.seed * 7_000_003 + epoch)
         crops, z = val_src.sample(config.val_samples, vgen)
         model.eval()
@@ -407,8 +429,9 @@ def train(config: TrainConfig, *, resume: bool = True, progress: bool = True,
     bar.close()
     weights = out / "model.safetensors"
     if rank == 0:
-        recalibrate_batchnorm(model, train_src, samples=min(2048, 64 * config.batch_size),
-                              device=device)
+        if not config.freeze_batchnorm:
+            recalibrate_batchnorm(model, train_src, samples=min(2048, 64 * config.batch_size),
+                                  device=device)
         model.metadata.update(_run_metadata(config, setup, epochs_completed=config.epochs))
         model.metadata["world_size"] = world
         save_model(model, weights)
@@ -433,7 +456,8 @@ def model_from_checkpoint(out: str | os.PathLike[str], *, save: bool = True) -> 
     model.net.load_state_dict(ckpt["model"])
     setup = SetUp.from_dict(config.setup) if config.setup else SetUp.default()
     size = int(ARCHITECTURES[config.arch]["size"])
-    recalibrate_batchnorm(model, _source(config.train_data, size, setup, z_range))
+    if not config.freeze_batchnorm:  # a frozen run's statistics are part of what it learned
+        recalibrate_batchnorm(model, _source(config.train_data, size, setup, z_range))
     model.eval()
     if save:
         _restore_init_from(model, ckpt)
