@@ -358,6 +358,8 @@ def test_frozen_batchnorm_keeps_the_starting_statistics(bank, tmp_path):
     assert not torch.allclose(stats(moving), stats(start), atol=1e-5)
     assert not torch.allclose(frozen.net.head[2].weight, start.net.head[2].weight)
     assert frozen.metadata["recipe"]["freeze_batchnorm"] is True
+    assert frozen.metadata["batchnorm"].startswith("frozen")
+    assert moving.metadata["batchnorm"].startswith("recalibrated")
 
 
 def test_warm_start_from_a_model(bank, tmp_path):

@@ -301,7 +301,12 @@ def _run_metadata(config: TrainConfig, setup: SetUp, *, epochs_completed: int
             "val_data": config.val_data, "recipe": config.to_dict(),
             "epochs_completed": epochs_completed, "git_commit": git_commit(),
             "loss": "log-cosh", "optimizer": "Adam",
-            "batchnorm": "recalibrated on training crops at the final weights"}
+            "batchnorm": _FROZEN_BATCHNORM if config.freeze_batchnorm
+            else "recalibrated on training crops at the final weights"}
+
+
+_FROZEN_BATCHNORM = ("frozen: population statistics of 2,048 training crops at the run's "
+                     "starting weights, kept through the run")
 
 
 def train(config: TrainConfig, *, resume: bool = True, progress: bool = True,
