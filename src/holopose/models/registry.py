@@ -103,8 +103,9 @@ class ZModel(nn.Module):
     def freeze(self) -> "ZModel":
         """Precompute the network's weight-only terms for inference (eval mode, no autograd),
         where the architecture allows it (the spectral networks:
-        :class:`~holopose.models.gedanken.FrozenGedanken`, about 20 % faster at batch 1 on a
-        CPU); a no-op for the others. Returns the model (now in eval mode).
+        :class:`~holopose.models.gedanken.FrozenGedanken`, 0.84 to 0.87 times the
+        network's batch-1 time on a CPU); a no-op for the others. Returns the model, now in
+        eval mode.
 
         The copy is rebuilt when the weights' tensors or their version counters change, and
         dropped by ``train()``. An update that moves neither (the fused Adam step, in

@@ -62,7 +62,7 @@ class TrainConfig:
         freeze_batchnorm: keep the BatchNorm layers in eval mode while training: they
             normalise with fixed population statistics (measured on the training crops at the
             starting weights, or the starting model's) and only their scale and shift learn.
-            With batch statistics, a batch of 16 moves the shipped model's predictions by
+            With batch statistics, a batch of 16 moved the third run's predictions by
             4.6 um RMS, twice its error; frozen, the network trains the function it runs at
             inference. Meant for continuing a run (``init`` a model); the statistics are
             then not recalibrated, during or after the run.
@@ -232,7 +232,7 @@ def recalibrate_batchnorm(model: ZModel, source: Any, *, samples: int = 2048, ba
 
     Returns the number of BatchNorm layers recalibrated.
     """
-    layers = [m for m in model.modules() if isinstance(m, nn.modules.batchnorm._BatchNorm)]
+    layers = _batchnorm_layers(model)
     if not layers:
         return 0
     saved = [(m.momentum,) for m in layers]
@@ -255,11 +255,14 @@ def recalibrate_batchnorm(model: ZModel, source: Any, *, samples: int = 2048, ba
     return len(layers)
 
 
+def _batchnorm_layers(model: nn.Module) -> list[nn.Module]:
+    return [m for m in model.modules() if isinstance(m, nn.modules.batchnorm._BatchNorm)]
+
+
 def _batchnorm_eval(model: nn.Module) -> None:
     """Put the BatchNorm layers of a model in training mode back into eval mode."""
-    for m in model.modules():
-        if isinstance(m, nn.modules.batchnorm._BatchNorm):
-            m.eval()
+    for m in _batchnorm_layers(model):
+        m.eval()
 
 
 def _warm_start(model: ZModel, source: str) -> None:
@@ -305,8 +308,10 @@ def _run_metadata(config: TrainConfig, setup: SetUp, *, epochs_completed: int
             else "recalibrated on training crops at the final weights"}
 
 
-_FROZEN_BATCHNORM = ("frozen: population statistics of 2,048 training crops at the run's "
-                     "starting weights, kept through the run")
+#: Training crops whose population statistics a ``freeze_batchnorm`` run normalises with.
+_FROZEN_STATS_CROPS = 2048
+_FROZEN_BATCHNORM = (f"frozen: population statistics of {_FROZEN_STATS_CROPS:,} training crops "
+                     f"at the run's starting weights, kept through the run")
 
 
 def train(config: TrainConfig, *, resume: bool = True, progress: bool = True,
@@ -355,8 +360,8 @@ def train(config: TrainConfig, *, resume: bool = True, progress: bool = True,
     model.to(device)
     if config.freeze_batchnorm and ckpt is None:
         # The statistics the whole run will normalise with: the population's at the start.
-        recalibrate_batchnorm(model, train_src, samples=2048, batch=config.batch_size,
-                              seed=config.seed, device=device)
+        recalibrate_batchnorm(model, train_src, samples=_FROZEN_STATS_CROPS,
+                              batch=config.batch_size, seed=config.seed, device=device)
     # fused: one kernel for all parameters instead of ~10 small ops per tensor per step
     opt = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay,
                            fused=True)
