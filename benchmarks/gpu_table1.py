@@ -6,8 +6,14 @@ Everything happens on the card, from nothing but this repository (the device mac
 network and no data): the paper-train / paper-val windows (256 x 256, random positions) and the
 first ``--test-holograms`` frames of the held-out paper-test preset are simulated there, each
 architecture is trained on the paper's recipe (500 holograms an epoch, 16 validation holograms,
-log-cosh, Adam with weight decay 1e-4) for its share of ``--epochs``, then all are evaluated
-with ``holopose evaluate``'s two protocols (one random crop; the median of a 7 x 7 grid).
+log-cosh, Adam with weight decay 1e-4) for its share of ``--epochs``. The last
+``--frozen-share`` of each run's epochs continues with frozen BatchNorm statistics
+(``TrainConfig.freeze_batchnorm``, lr 1e-4 to 5e-6; on the CPU, 60 epochs from the third
+CPU run's weights gave a validation MAE of 2.24 um against 2.49 um with batch statistics).
+Each finished model is calibrated on the validation bank (``calibrate_model``, never the test
+set; a calibration that fails is recorded and the model goes on uncalibrated). All are then
+evaluated, with and without their correction, by ``holopose evaluate``'s two protocols (one
+random crop; the median of a 7 x 7 grid).
 
 Writes to ``--out``: ``table1.json`` (the card's name, the wall time of every stage, the
 errors), ``table1.md``, each run's folder (log.csv, loss.png, model.safetensors + .json) and
@@ -37,6 +43,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--archs", default="tinygedanken-1,tinygedanken-2,tinygedanken-4")
     ap.add_argument("--epochs", default="1500,1000,600",
                     help="epochs per architecture (one value, or one per --archs entry)")
+    ap.add_argument("--frozen-share", type=float, default=0.2,
+                    help="share of each run's epochs trained last with frozen BatchNorm "
+                         "statistics (0: none)")
     ap.add_argument("--batch-size", type=int, default=50)
     ap.add_argument("--train-holograms", type=int, default=13713)
     ap.add_argument("--val-holograms", type=int, default=1522)
@@ -48,13 +57,15 @@ def main(argv: list[str] | None = None) -> int:
 
     if args.dry_run:
         device = "cpu"
-        args.train_holograms, args.val_holograms, args.test_holograms = 8, 4, 2
-        args.epochs, args.batch_size, args.grid = "1", 4, 2
+        # the calibration's cross-validation needs 50 frames
+        args.train_holograms, args.val_holograms, args.test_holograms = 8, 50, 2
+        args.epochs, args.batch_size, args.grid = "3", 4, 2
     elif not torch.cuda.is_available():
         print("no CUDA device: this script needs one (or --dry-run)", file=sys.stderr)
         return 2
     else:
         device = "cuda"
+    from holopose.models.calibrate import calibrate_model
     from holopose.models.evaluate import evaluate_models
     from holopose.models.train import RECIPES, TrainConfig, train
     from holopose.optics.setup import SetUp
@@ -66,6 +77,8 @@ def main(argv: list[str] | None = None) -> int:
         epochs *= len(archs)
     if len(epochs) != len(archs):
         raise SystemExit(f"--epochs needs one value or {len(archs)}, got {args.epochs!r}")
+    if not 0.0 <= args.frozen_share < 1.0:
+        raise SystemExit(f"--frozen-share must be in [0, 1), got {args.frozen_share}")
     out = Path(args.out)
     data = Path(args.data) if args.data else out / "data"
     out.mkdir(parents=True, exist_ok=True)
@@ -96,16 +109,43 @@ def main(argv: list[str] | None = None) -> int:
     test_h5 = bank("paper-test", args.test_holograms, None)
 
     recipe = dict(RECIPES["paper"], batch_size=args.batch_size)
-    weights = []
+    if args.dry_run:
+        recipe.update(samples_per_epoch=8, val_samples=4)
+    # evaluate lists a calibrated model twice, with and without its correction
+    final = []
     for arch, n_epochs in zip(archs, epochs):
-        cfg = TrainConfig(arch=arch, out=str(out / arch), train_data=train_h5, val_data=val_h5,
-                          z_range_um=(-92.5, 92.5), seed=args.seed, device=device,
-                          setup=setup.to_dict(), **dict(recipe, epochs=n_epochs))
-        with stage(f"train {arch} ({n_epochs} epochs)"):
-            weights.append(str(train(cfg, progress=False)))
+        n_frozen = round(n_epochs * args.frozen_share)
+        phases = [(arch, n_epochs - n_frozen, {})]
+        if n_frozen:
+            phases.append((f"{arch}-frozen", n_frozen,
+                           {"freeze_batchnorm": True, "lr": 1e-4, "lr_final": 5e-6}))
+        init = "physics"
+        for name, n, extra in phases:
+            cfg = TrainConfig(arch=arch, out=str(out / name), train_data=train_h5,
+                              val_data=val_h5, z_range_um=(-92.5, 92.5), seed=args.seed,
+                              device=device, setup=setup.to_dict(), init=init,
+                              **dict(recipe, epochs=n, **extra))
+            with stage(f"train {name} ({n} epochs)"):
+                init = str(train(cfg, progress=False))
+        # a failed calibration (say, a model whose error folds Z back) must not cost the
+        # evaluation of everything trained so far on a card lent for minutes
+        with stage(f"calibrate {arch}"):
+            try:
+                rep = calibrate_model(init, val_h5, out / f"{arch}-cal" / "model",
+                                      progress=False)
+            except ValueError as err:
+                rep = {"error": str(err)}
+        record.setdefault("calibration", {})[arch] = {
+            k: rep[k] for k in ("knot_um", "cv_rmse_um", "rmse_before_um", "rmse_after_um",
+                                "error") if k in rep}
+        if "out" in rep:
+            final.append(rep["out"])
+        else:
+            final.append(init)
+            print(f"calibrate {arch}: {rep['error']}", flush=True)
 
     with stage("evaluate"):
-        result = evaluate_models(test_h5, weights, out=out / "eval", grid=args.grid,
+        result = evaluate_models(test_h5, final, out=out / "eval", grid=args.grid,
                                  seed=args.seed, progress=False)
     record["evaluation"] = result
     (out / "table1.md").write_text(result["table"] + "\n")
