@@ -53,15 +53,17 @@ def test_tuned_allocator_touches_no_fresh_page_per_forward():
     forward of the shipped model maps no fresh page, where the default settings map hundreds.
 
     Faults are counted per window of 10 calls and the tuned run's quietest window is judged:
-    the allocator's cost recurs on every call, while faults from outside malloc (the kernel
-    reclaiming mapped library pages on a host short of memory, Python's own arenas) come and go.
-    A CI run averaged 9.3 faults a call over one 20-call window where this machine counts 0."""
+    the allocator's cost recurs on every call, while faults from outside malloc (for instance
+    the kernel reclaiming mapped library pages, or Python's own arenas; the cause on CI is not
+    known) come and go. A CI run averaged 9.3 faults a call over one 20-call window where this
+    machine counts 0."""
     tuned = _faults_per_call("tuned")
     if not tuned["applied"]:
         pytest.skip("the C library is not glibc: nothing to tune")
     default = _faults_per_call("default")
     assert min(tuned["faults_per_call"]) <= 1, tuned
     # the control: the same calls under the default settings re-map part of the forward's
-    # ~3.7 MB of temporaries (~930 pages); measured here 340 to 1,680 a call on average
+    # ~3.7 MB of temporaries (~930 pages); measured here 215 to 1,680 a call on average,
+    # also beside two CPU-bound processes
     mean_default = sum(default["faults_per_call"]) / len(default["faults_per_call"])
     assert mean_default >= 10, default
