@@ -47,7 +47,7 @@ def test_info(runner, holo_file, small_toml):
     assert res.exit_code == 0
     rec = json.loads(res.output)
     assert rec["shape"] == [256, 256] and rec["dtype"] == "uint8"
-    assert rec["carrier"]["fx_cpp"] == pytest.approx(281 / 1024, abs=0.005)
+    assert rec["carrier"]["fx_cpp"] == pytest.approx(hp.SetUp.default().carrier_cpp[0], abs=0.005)
     assert rec["carrier"]["fringe_period_px"] == pytest.approx(2.66, abs=0.05)
     text = run(runner, ["info", holo_file, "--setup", small_toml]).output
     assert "carrier" in text and "mean" in text
@@ -64,7 +64,7 @@ def test_reconstruct_png_and_npz(runner, holo_file, small_toml, tmp_path):
     assert res.exit_code == 0, res.output
     with np.load(tmp_path / "r.npz") as z:
         assert z["field"].shape == (128, 128) and np.iscomplexobj(z["field"])
-        assert float(z["pixel_um"]) == pytest.approx(2 * 0.6107)
+        assert float(z["pixel_um"]) == pytest.approx(2 * hp.SetUp.default().pixel_um)
 
 
 def test_simulate_one_and_dataset(runner, tmp_path, small_toml):

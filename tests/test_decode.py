@@ -15,6 +15,8 @@ from holopose.simulate.views import (degrade, random_views, render_view, truth_f
                                      view_at)
 
 SETUP = hp.SetUp.default()
+#: The stress test's views depend on the pixel: its regression cases were found with 0.1's.
+LEGACY = hp.SetUp.legacy_v01()
 P = SETUP.pattern.period_um
 N = SETUP.pattern.code_bits
 L = SETUP.pattern.sites_per_axis
@@ -174,7 +176,7 @@ def test_noise_under_an_occluder_is_not_read_as_bits():
     """A band occluder (filled with photon noise) leaving two strips of pattern: before the
     visibility-run rule, noise rows passing the visibility test read as confident bits and this
     view (seed 3, view 927 of the stress test) came back decoded 56 mm off."""
-    view = view_at(SETUP, 3, 927)
+    view = view_at(LEGACY, 3, 927)   # found with the 0.1 set-up's pixel
     assert view.kind == "occluded"
     res = decode_pattern(view.data, period_um=P, code_bits=N)
     if res.decoded:
@@ -187,11 +189,11 @@ def test_one_misread_bit_in_a_noisy_view_is_not_trusted():
     """Seed 4, view 1814 of the stress test: 8 photons a pixel, one bit misread among scattered
     confident bits; the wrong position matched all of them (margin 0.97 bit). The bit model's
     probability of a wrong position refuses it; a clean view of the same size is still read."""
-    view = view_at(SETUP, 4, 1814)
+    view = view_at(LEGACY, 4, 1814)   # found with the 0.1 set-up's pixel
     assert view.kind == "noisy"
     res = decode_pattern(view.data, period_um=P, code_bits=N)
     assert not res.decoded and "not certain enough" in res.reason
-    clean = render_view(SETUP, view.truth, view.data.shape[0], rng=np.random.default_rng(0))
+    clean = render_view(LEGACY, view.truth, view.data.shape[0], rng=np.random.default_rng(0))
     assert clean.truth == view.truth
     ok = decode_pattern(clean.data, period_um=P, code_bits=N)
     assert ok.decoded and abs(ok.x_um - view.truth.x_um) < 0.02

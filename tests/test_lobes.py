@@ -84,9 +84,13 @@ def test_z_sign_follows_the_refocus_convention():
 
 def test_focused_sideband_matches_demodulate_then_propagate():
     pose = hp.Pose(x_um=20_000.0, y_um=30_000.0, z_um=30.0, alpha_rad=0.2, beta_rad=1e-3)
-    holo = hp.simulate_hologram(SETUP, pose, seed=6)
-    fast = FocusedSideband(SETUP, crop=512).field(holo, 30.0).values
-    ref = hp.reconstruct(holo, SETUP, 30.0, crop=512, carrier_cpp=SETUP.carrier_cpp).values
+    # A carrier on whole bins: off them, demodulate removes the sub-bin ramp before the
+    # (periodic) propagation and the fast path after it, which differ at the frame's edges.
+    setup = SETUP.replace(carrier_cpp=(263 / 1024, -279 / 1024))
+    assert setup.curvature_per_um   # the curvature is removed the same way in both paths
+    holo = hp.simulate_hologram(setup, pose, seed=6)
+    fast = FocusedSideband(setup, crop=512).field(holo, 30.0).values
+    ref = hp.reconstruct(holo, setup, 30.0, crop=512, carrier_cpp=setup.carrier_cpp).values
     # Equal up to the piston exp(i 2 pi Z / lambda), which the fast path leaves out.
     piston = (fast * ref.conj()).sum()
     fast = fast * (piston.conj() / piston.abs())

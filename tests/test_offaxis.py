@@ -14,12 +14,13 @@ CARRIER = (70 / 256, -66 / 256)  # integer bins on a 256 grid, |f| = 0.376 c/px
 
 @pytest.fixture
 def small_setup(small_setup):
-    """The synthetic holograms here are point-sampled: a camera without pixel integration."""
-    return small_setup.replace(camera=hp.CameraModel(fill_factor=0.0))
+    """The synthetic holograms here are point-sampled (a camera without pixel integration) and
+    have a plane reference wave (no curvature)."""
+    return small_setup.replace(camera=hp.CameraModel(fill_factor=0.0), curvature_per_um=0.0)
 
 
 def test_pixel_integration_is_compensated():
-    setup = hp.SetUp.default().replace(shape=(256, 256))
+    setup = hp.SetUp.default().replace(shape=(256, 256), curvature_per_um=0.0)
     obj = smooth_field((256, 256), 0.08, seed=9)
     holo = synthetic_hologram(obj, CARRIER)
     from holopose.simulate.hologram import _integrate_pixels

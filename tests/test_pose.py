@@ -11,23 +11,44 @@ import holopose as hp
 from holopose.pose import measure_pose
 
 SETUP = hp.SetUp.default()
+#: The shipped tinygedanken-1 was trained on holopose 0.1's set-up.
+LEGACY = hp.SetUp.legacy_v01()
 
 
-def _hologram(z_um: float, alpha: float, seed: int):
+def _hologram(z_um: float, alpha: float, seed: int, setup: hp.SetUp = SETUP):
     pose = hp.Pose(x_um=41_000.3, y_um=73_000.8, z_um=z_um, alpha_rad=alpha, beta_rad=0.001,
                    gamma_rad=-0.0015)
-    return pose, hp.simulate_hologram(SETUP, pose, seed=seed)
+    return pose, hp.simulate_hologram(setup, pose, seed=seed)
 
 
 def test_small_angle_uses_the_learned_z():
-    pose, holo = _hologram(25.0, 0.03, seed=3)
-    res = measure_pose(holo, SETUP, z_method="tinygedanken-1")
+    pose, holo = _hologram(25.0, 0.03, seed=3, setup=LEGACY)
+    res = measure_pose(holo, LEGACY, z_method="tinygedanken-1")
     assert res.decoded, res.reason
     assert res.z_method == "tinygedanken-1" and res.z_fallback == ""
     assert abs(res.z_um - pose.z_um) < 10.0
     # A Z error of a few um moves the image by dz tan(2 tilt): nanometres here.
     assert abs(res.x_um - pose.x_um) < 0.05 and abs(res.y_um - pose.y_um) < 0.05
     assert set(res.times_ms) == {"z", "reconstruct", "decode", "total"}
+
+
+def test_a_model_says_when_the_set_up_is_not_its_own():
+    """tinygedanken-1 learned from 0.1's set-up (carrier axes swapped): on the default set-up it
+    says so, and measure_pose takes the classical Z instead."""
+    model = hp.load_model("tinygedanken-1")
+    assert model.training_setup == LEGACY
+    diffs = model.setup_differences(SETUP)
+    assert any(d.startswith("carrier_cpp") for d in diffs)
+    assert any(d.startswith("curvature_per_um") for d in diffs)
+    assert model.setup_differences(LEGACY) == []
+    pose, holo = _hologram(25.0, 0.03, seed=3)
+    from holopose.focus.estimate import SetUpMismatchWarning
+    with pytest.warns(SetUpMismatchWarning, match="carrier_cpp"):
+        est = hp.estimate_z(holo, SETUP, method="tinygedanken-1", crops=1, seed=0)
+    assert est.setup_mismatch
+    res = measure_pose(holo, SETUP, z_method="tinygedanken-1", z_range_um=(-90.0, 90.0))
+    assert res.z_method == "classical" and "another set-up" in res.z_fallback
+    assert res.decoded and abs(res.z_um - pose.z_um) < 0.5
 
 
 def test_large_angle_falls_back_to_the_classical_z():

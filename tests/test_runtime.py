@@ -8,12 +8,20 @@ import pytest
 from holopose.runtime import minor_page_faults, tune_allocator
 
 _CHILD = r"""
-import json, sys, torch
+import ctypes, json, sys, torch
 from holopose.runtime import minor_page_faults, tune_allocator
 # two threads and a second network called in between, as in a tracking process: with one thread
 # and one network glibc's own heuristics settle, so the default would show nothing to fix
 torch.set_num_threads(2)
-tuned = tune_allocator() if sys.argv[1] == "tuned" else {"applied": False}
+if sys.argv[1] == "tuned":
+    tuned = tune_allocator()
+else:
+    # glibc's starting thresholds (128 KiB), pinned: set explicitly, they no longer rise with
+    # the freed block sizes, which made the unpinned default quiet in some runs (0 faults a
+    # call, seen in CI-like runs here) and the control flaky
+    libc = ctypes.CDLL("libc.so.6")
+    tuned = {"applied": bool(libc.mallopt(-3, 131072)) and bool(libc.mallopt(-1, 131072))}
+
 import holopose as hp
 model = hp.load_model("tinygedanken-1")
 x = torch.randn(1, 1, 128, 128)
@@ -60,10 +68,11 @@ def test_tuned_allocator_touches_no_fresh_page_per_forward():
     tuned = _faults_per_call("tuned")
     if not tuned["applied"]:
         pytest.skip("the C library is not glibc: nothing to tune")
-    default = _faults_per_call("default")
+    default = _faults_per_call("pinned")
     assert min(tuned["faults_per_call"]) <= 1, tuned
-    # the control: the same calls under the default settings re-map part of the forward's
-    # ~3.7 MB of temporaries (~930 pages); measured here 215 to 1,680 a call on average,
-    # also beside two CPU-bound processes
+    # the control, so that the count can fail: the same calls with glibc's starting thresholds
+    # pinned re-map the forward's temporaries on every call. The unpinned default was the
+    # control before; it averaged 0 faults a call in one full-suite run here (2026-12-17), as
+    # glibc raises its threshold after freeing large blocks: that was the flaky test.
     mean_default = sum(default["faults_per_call"]) / len(default["faults_per_call"])
     assert mean_default >= 10, default

@@ -7,13 +7,16 @@ import holopose as hp
 
 def test_default_is_the_reference_setup():
     s = hp.SetUp.default()
-    assert s.wavelength_um == 0.675 and s.pixel_um == 0.6107 and s.na == 0.2
+    assert s.wavelength_um == 0.675 and s.pixel_um == 0.6119 and s.na == 0.2
+    # the carrier measured on a real frame (FACTS-dhm.md), fx along image x
+    assert s.carrier_cpp == (0.2564, -0.2729)
+    assert s.curvature_per_um == pytest.approx(-3.6e-5)
     assert s.shape == (1024, 1024) and s.camera.bit_depth == 8 and s.reflection
     assert s.pattern.code_bits == 12 and s.pattern.period_um == 9.0
     assert s.pattern.dot_size_um == 4.5
     fx, fy = s.carrier_cpp
-    assert math.hypot(fx, fy) == pytest.approx(0.376, abs=1e-3)
-    assert 1 / math.hypot(fx, fy) == pytest.approx(2.66, abs=0.01)
+    assert math.hypot(fx, fy) == pytest.approx(0.374, abs=1e-3)
+    assert 1 / math.hypot(fx, fy) == pytest.approx(2.67, abs=0.01)
     assert s.pattern.period_um / s.pixel_um == pytest.approx(14.7, abs=0.05)
     # Depth of field about 15 um, Talbot length about 240 um (FACTS-dhm.md).
     assert 14 < s.depth_of_field_um < 18
@@ -33,7 +36,7 @@ def test_toml_partial_takes_defaults(tmp_path):
     p = tmp_path / "s.toml"
     p.write_text("[setup]\nna = 0.18\n[setup.camera]\nbit_depth = 12\n")
     s = hp.SetUp.from_toml(p)
-    assert s.na == 0.18 and s.camera.bit_depth == 12 and s.pixel_um == 0.6107
+    assert s.na == 0.18 and s.camera.bit_depth == 12 and s.pixel_um == 0.6119
 
 
 @pytest.mark.parametrize("changes, field", [

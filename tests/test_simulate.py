@@ -37,8 +37,8 @@ def test_default_frames_carrier_and_pattern_period(default_frames):
         # The carrier seen includes the target tilt: 2 tan(beta) / lambda * pixel.
         tilt_fx = 2 * math.tan(pose.beta_rad) / setup.wavelength_um * setup.pixel_um
         tilt_fy = 2 * math.tan(pose.gamma_rad) / setup.wavelength_um * setup.pixel_um
-        assert peak.fx == pytest.approx(281 / 1024 + tilt_fx, abs=2e-4)
-        assert peak.fy == pytest.approx(-263 / 1024 + tilt_fy, abs=2e-4)
+        assert peak.fx == pytest.approx(setup.carrier_cpp[0] + tilt_fx, abs=2e-4)
+        assert peak.fy == pytest.approx(setup.carrier_cpp[1] + tilt_fy, abs=2e-4)
         assert math.hypot(peak.fx, peak.fy) == pytest.approx(0.376, abs=0.006)
     pose, h = poses[0], frames[0]
     amp = hp.reconstruct(h, setup, pose.z_um).amplitude[256:768, 256:768]

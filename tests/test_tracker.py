@@ -66,8 +66,10 @@ def test_two_overlapping_regions_differ_by_their_pixel_offset():
                    gamma_rad=-0.002)
     frame = hp.simulate_hologram(SETUP, pose, seed=11)
     dr, dc = 96, 160
-    a = measure_pose(frame[:768, :768], SETUP)
-    b = measure_pose(frame[dr:dr + 768, dc:dc + 768], SETUP)
+    # the set-up's curvature is centred on the full frame: each window says where it lies
+    assert SETUP.curvature_per_um
+    a = measure_pose(frame[:768, :768], SETUP, origin_px=(0, 0))
+    b = measure_pose(frame[dr:dr + 768, dc:dc + 768], SETUP, origin_px=(dr, dc))
     assert a.decoded and b.decoded, (a.reason, b.reason)
     ca, sa = math.cos(a.alpha_rad), math.sin(a.alpha_rad)
     xc, yc = dc * SETUP.pixel_um, dr * SETUP.pixel_um

@@ -99,10 +99,17 @@ def info(file: str, page: int, setup_path: str | None, as_json: bool) -> None:
                           "magnitude_cpp": math.hypot(peak.fx, peak.fy),
                           "fringe_period_px": peak.fringe_period_px,
                           "angle_deg": math.degrees(math.atan2(peak.fy, peak.fx)),
-                          "peak_to_median": peak.ratio}
+                          "peak_to_median": peak.ratio, "source": peak.source,
+                          "margin": peak.margin if math.isfinite(peak.margin) else None,
+                          "width_bins": peak.width_bins,
+                          "offset_from_setup_cpp": peak.offset_cpp,
+                          "lattice_lobes_passed_over": [list(r) for r in peak.rejected]}
         ctext = (f"carrier   (fx, fy) = ({peak.fx:+.5f}, {peak.fy:+.5f}) cycles/px, "
                  f"|f| = {math.hypot(peak.fx, peak.fy):.4f}, fringe {peak.fringe_period_px:.3f}"
-                 f" px, {peak.ratio:.0f}x the median spectrum")
+                 f" px, {peak.ratio:.0f}x the median spectrum, found {peak.source}"
+                 f" ({peak.offset_cpp:.4f} cycles/px from the set-up's), {peak.margin:.1f}x the"
+                 f" next peak" + (f"; passed over {len(peak.rejected)} stronger lattice lobe(s)"
+                                  if peak.rejected else ""))
     except NoCarrierError as exc:
         rec["carrier"] = None
         rec["carrier_error"] = str(exc)
@@ -525,6 +532,55 @@ def evaluate(dataset: str, models: tuple[str, ...], out: str | None, limit: int 
     rec = evaluate_models(dataset, list(models), out=out, limit=limit, grid=grid, seed=seed,
                           progress=not as_json)
     _emit(as_json, rec, rec["table"])
+
+
+# ----------------------------------------------------------------------------- calibrate
+@cli.command()
+@click.argument("frames", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@click.option("--period-um", type=float, default=9.0, show_default=True,
+              help="The pattern's period, um.")
+@click.option("--code-bits", type=int, default=12, show_default=True,
+              help="The pattern's code depth.")
+@click.option("--background", type=click.Path(dir_okay=False), default=None,
+              help="A frame without the specimen (flat mirror): the preferred source of the "
+                   "carrier.")
+@click.option("--z-range-um", default=None, help="MIN:MAX, where the target may be when beyond "
+              "the Talbot range (about +-180 um).")
+@click.option("--out", required=True, type=click.Path(dir_okay=False),
+              help="The calibrated set-up (TOML); its figure goes beside it (.png).")
+@_setup_opt
+@_json_opt
+@_friendly
+def calibrate(frames: tuple[str, ...], period_um: float, code_bits: int,
+              background: str | None, z_range_um: str | None, out: str,
+              setup_path: str | None, as_json: bool) -> None:
+    """Measure a set-up (carrier, pixel, curvature) from real FRAMES of a known megarena, check
+    it by decoding, and write it as TOML for every command's --setup. The base set-up
+    (--setup, default the reference one) gives the wavelength, NA and camera."""
+    from holopose.calibration_figure import calibration_figure
+    from holopose.io import read_image
+    from holopose.pose.calibrate import calibrate_setup
+    imgs = [read_image(f) for f in frames]
+    base = _load_setup(setup_path, imgs[0].shape)
+    bg = read_image(background) if background else None
+    zr = _parse_range(z_range_um) if z_range_um else None
+    setup, report = calibrate_setup(imgs, period_um=period_um, code_bits=code_bits, base=base,
+                                    background=bg, z_range_um=zr)
+    path = setup.to_toml(out)
+    figure = calibration_figure(imgs[0], report, Path(out).with_suffix(".png"))
+    rec = {**report.to_dict(), "out": str(path), "figure": str(figure)}
+    lines = [f"calibrated on {len(imgs)} frame(s) -> {path} (figure {figure})",
+             f"  carrier   ({setup.carrier_cpp[0]:+.5f}, {setup.carrier_cpp[1]:+.5f}) cycles/px,"
+             f" found {report.carrier_source}",
+             f"  pixel     {setup.pixel_um:.5f} um (from the {period_um:g} um lattice)",
+             f"  curvature {setup.curvature_per_um:.3g} /um (removed by demodulation)"]
+    for i, f in enumerate(report.frames):
+        state = (f"decoded X {f.x_um:.3f} um, Y {f.y_um:.3f} um, alpha {f.alpha_rad:.5f} rad"
+                 if f.decoded else f"not decoded: {f.reason}")
+        lines.append(f"  frame {i}: Z {f.z_um:.2f} um (talbot), {state}; side band "
+                     f"{f.sideband_radius_cpp:.3f} cycles/px, envelope {f.envelope_ratio:.1f}x")
+    lines += [f"  warning: {w}" for w in report.warnings]
+    _emit(as_json, rec, "\n".join(lines))
 
 
 # ----------------------------------------------------------------------------- calibrate-z

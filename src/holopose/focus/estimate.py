@@ -11,7 +11,11 @@ import torch
 from holopose.optics._checks import as_real_image
 from holopose.optics.setup import SetUp
 
-__all__ = ["ZEstimate", "estimate_z", "crop_grid", "random_crops"]
+__all__ = ["ZEstimate", "SetUpMismatchWarning", "estimate_z", "crop_grid", "random_crops"]
+
+
+class SetUpMismatchWarning(UserWarning):
+    """A learned model is applied to frames of a set-up other than its training set-up."""
 
 
 class ZEstimate(float):
@@ -26,6 +30,8 @@ class ZEstimate(float):
         extrapolated: the estimate lies outside the model's training range.
         z_range_um: the model's training range (learned) or the search range (classical).
         calibrated: the model's Z calibration was applied (:mod:`holopose.models.calibrate`).
+        setup_mismatch: what in the frame's set-up differs from the model's training set-up,
+            one line a field (empty when they match; learned methods only).
     """
 
     method: str
@@ -35,6 +41,7 @@ class ZEstimate(float):
     extrapolated: bool
     z_range_um: tuple[float, float]
     calibrated: bool = False
+    setup_mismatch: tuple[str, ...] = ()
 
     def __new__(cls, value: float, **info: Any) -> "ZEstimate":
         obj = super().__new__(cls, value)
@@ -46,7 +53,7 @@ class ZEstimate(float):
         return {"z_um": float(self), "method": self.method, "time_ms": self.time_ms,
                 "n_crops": self.n_crops, "spread_um": self.spread_um,
                 "extrapolated": self.extrapolated, "z_range_um": list(self.z_range_um),
-                "calibrated": self.calibrated}
+                "calibrated": self.calibrated, "setup_mismatch": list(self.setup_mismatch)}
 
 
 def crop_grid(shape: tuple[int, int], size: int, per_axis: int) -> list[tuple[int, int]]:
@@ -135,10 +142,16 @@ def estimate_z(hologram: Any, setup: SetUp, *, method: str = "tinygedanken-1",
     if z_range_um is not None and (z_range_um[0] < lo or z_range_um[1] > hi):
         warnings.warn(f"the requested Z range {tuple(z_range_um)} um exceeds {method}'s "
                       f"training range {lo}..{hi} um", stacklevel=2)
+    mismatch = tuple(model.setup_differences(setup))
+    if mismatch:
+        warnings.warn(SetUpMismatchWarning(
+            f"{method} was trained on another set-up ({'; '.join(mismatch)}; this set-up vs "
+            f"training): its Z here is not what its accuracy figures describe"), stacklevel=2)
     spread = float(np.median(np.abs(per_crop - z))) if len(per_crop) > 1 else 0.0
     return ZEstimate(z, method=method, time_ms=(time.perf_counter() - t0) * 1e3,
                      n_crops=len(corners), spread_um=spread, extrapolated=extrapolated,
-                     z_range_um=(lo, hi), calibrated=model.calibration is not None)
+                     z_range_um=(lo, hi), calibrated=model.calibration is not None,
+                     setup_mismatch=mismatch)
 
 
 def talbot_prior_um(hologram: Any, setup: SetUp,

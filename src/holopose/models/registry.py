@@ -47,6 +47,11 @@ def standardise_crops(crops: torch.Tensor) -> torch.Tensor:
     return ((x - mean) / std).unsqueeze(1)
 
 
+#: Set-up fields that change a raw hologram crop's fringes or content.
+_CROP_FIELDS = ("wavelength_um", "pixel_um", "na", "carrier_cpp", "curvature_per_um",
+                "aberrations", "reflection")
+
+
 class ZModel(nn.Module):
     """A Z regressor with its units: raw hologram crops in, Z in micrometres out.
 
@@ -76,6 +81,31 @@ class ZModel(nn.Module):
         # reaches a state dict, with the stamps of the weights it was built from.
         object.__setattr__(self, "_frozen", None)
         object.__setattr__(self, "_frozen_stamps", None)
+
+    @property
+    def training_setup(self) -> "SetUp | None":
+        """The set-up the model's training holograms were simulated with (None if unknown)."""
+        from holopose.optics.setup import SetUp
+        data = self.metadata.get("setup")
+        if not isinstance(data, dict):
+            return None
+        known = {k: v for k, v in data.items() if k in SetUp.__dataclass_fields__}
+        # A model saved before a field existed was trained without it (its neutral value),
+        # not with today's default.
+        known.setdefault("curvature_per_um", 0.0)
+        return SetUp.from_dict(known)
+
+    def setup_differences(self, setup: "SetUp") -> list[str]:
+        """What in ``setup`` differs from the training set-up and changes what a raw crop looks
+        like (carrier, pixel, wavelength, NA, curvature, aberrations, camera pixels, target);
+        one line each, "field: this set-up vs training". Empty when they match or the
+        training set-up is unknown."""
+        train = self.training_setup
+        if train is None:
+            return []
+        return [d for d in setup.differences(train) if d.split(":")[0].split(".")[0]
+                in _CROP_FIELDS or d.startswith(("camera.fill_factor", "pattern.period_um",
+                                                  "pattern.dot_size_um", "pattern.dot_"))]
 
     @property
     def z_mid(self) -> float:

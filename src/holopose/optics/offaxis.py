@@ -1,6 +1,7 @@
 """Off-axis demodulation: carrier detection, side-band filtering, re-centring, compensation."""
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -11,6 +12,8 @@ from holopose.optics._checks import as_real_image
 from holopose.optics.field import Field
 from holopose.optics.phase import remove_tilt as _remove_tilt
 from holopose.optics.setup import SetUp
+from holopose.optics.wavefront import (curvature_centre, curvature_phase, pupil_phase,
+                                      remove_aberrations, remove_curvature)
 
 __all__ = ["CarrierPeak", "NoCarrierError", "detect_carrier", "sideband_filter", "demodulate",
            "FocusedSideband"]
@@ -27,11 +30,25 @@ class CarrierPeak:
     Attributes:
         fx, fy: sub-pixel carrier frequency, cycles/pixel.
         ratio: peak amplitude over the median amplitude of the searched spectrum.
+        source: where it was found: "set-up" (near the set-up's carrier), "search" (anywhere
+            in the half plane, lattice lobes of the zero order rejected) or "background" (on a
+            background frame).
+        margin: the peak over the strongest other peak in the search region that is not a
+            lattice lobe, >= 1 (inf when there is none): how sure the choice is.
+        width_bins: the peak's width at half maximum, spectrum bins (about 1 for a flat
+            reference wave; a curved one spreads it).
+        offset_cpp: distance from the set-up's carrier, cycles/px (NaN without a set-up).
+        rejected: stronger peaks passed over as lattice lobes of the zero order, (fx, fy) each.
     """
 
     fx: float
     fy: float
     ratio: float
+    source: str = "search"
+    margin: float = math.inf
+    width_bins: float = math.nan
+    offset_cpp: float = math.nan
+    rejected: tuple[tuple[float, float], ...] = ()
 
     @property
     def cpp(self) -> tuple[float, float]:
@@ -56,27 +73,106 @@ def _dtft_grid(img: torch.Tensor, fxs: torch.Tensor, fys: torch.Tensor) -> torch
                      -2 * math.pi * u[:, None] * fxs[None, :])
     ey = torch.polar(torch.ones(len(fys), h, dtype=torch.float64, device=img.device),
                      -2 * math.pi * fys[:, None] * v[None, :])
-    return (ey @ img.to(torch.complex128) @ ex).abs()
+    return (ey @ img.to(torch.complex128) @ ex).abs()   # a complex img is taken as it is
+
+
+#: A peak whose second harmonic holds at least this share of its amplitude is a lattice lobe of
+#: the zero order (|O|^2 holds the pattern's harmonics; the side band R* O has none at 2 f).
+_HARMONIC_SHARE = 0.05
+#: Peaks closer than this to the chosen one (cycles/px) belong to it (a spread carrier).
+_RIVAL_DISTANCE_CPP = 0.02
+#: Peaks compared when the strongest ones may be lattice lobes.
+_CANDIDATES = 12
+
+
+def _local_maxima(spec: torch.Tensor, region: torch.Tensor, k: int) -> list[tuple[int, int]]:
+    """(row, col) of the k strongest 3 x 3 local maxima of ``spec`` inside ``region``."""
+    padded = torch.nn.functional.max_pool2d(spec[None, None], 3, stride=1, padding=1,
+                                            ceil_mode=False)[0, 0]
+    peaks = region & (spec >= padded) & (spec > 0)
+    idx = torch.nonzero(peaks)
+    if len(idx) == 0:
+        return []
+    order = spec[idx[:, 0], idx[:, 1]].argsort(descending=True)[:k]
+    return [(int(idx[i, 0]), int(idx[i, 1])) for i in order]
+
+
+def _near_max(spec: torch.Tensor, iy: int, ix: int, r: int = 1) -> float:
+    h, w = spec.shape
+    rows = [(iy + d) % h for d in range(-r, r + 1)]
+    cols = [(ix + d) % w for d in range(-r, r + 1)]
+    return float(spec[rows][:, cols].max())
+
+
+def _is_lattice_lobe(spec: torch.Tensor, iy: int, ix: int) -> bool:
+    """True when the peak at bin (iy, ix) belongs to a lattice through DC (a lobe of |O|^2):
+    a comparable peak at twice its frequency or at its frequency turned by a quarter turn (the
+    square lattice's other axis; a pattern of half-period dots has no even harmonics). A side
+    band's carrier has neither."""
+    h, w = spec.shape
+    ky = iy if iy <= h // 2 else iy - h
+    kx = ix if ix <= w // 2 else ix - w
+    level = _HARMONIC_SHARE * float(spec[iy, ix])
+    if abs(2 * ky) < h // 2 and abs(2 * kx) < w // 2 \
+            and _near_max(spec, (2 * ky) % h, (2 * kx) % w) >= level:
+        return True
+    # A quarter turn in frequency (square pixels): (fx, fy) -> (-fy, fx), in bins of each axis.
+    qx, qy = round(-ky * w / h), round(kx * h / w)
+    return _near_max(spec, qy % h, qx % w, r=2) >= level
+
+
+def _half_width(spec: torch.Tensor, iy: int, ix: int) -> float:
+    """Width at half maximum of a peak, bins (the mean of the row and the column cuts)."""
+    h, w = spec.shape
+    top = float(spec[iy, ix])
+    widths = []
+    for dy, dx in ((0, 1), (1, 0)):
+        n = 1
+        for sign in (1, -1):
+            k = 1
+            while k < 32 and float(spec[(iy + sign * k * dy) % h, (ix + sign * k * dx) % w]) \
+                    >= 0.5 * top:
+                k += 1
+            n += k - 1
+        widths.append(n)
+    return 0.5 * sum(widths)
 
 
 def detect_carrier(hologram: Any, setup: SetUp | None = None, *, min_ratio: float = 20.0,
-                   exclude_cpp: float = 0.06) -> CarrierPeak:
-    """Find the off-axis carrier: the strongest spectral peak outside the zero order, sub-pixel.
+                   exclude_cpp: float = 0.06, search_cpp: float | None = None,
+                   background: Any = None) -> CarrierPeak:
+    """Find the off-axis carrier, sub-pixel, and say how sure the choice is.
 
-    The search covers the half plane of the set-up's carrier (fx > 0 without a set-up), outside
-    a disc of radius ``exclude_cpp`` around DC. The integer peak of the Hann-windowed spectrum is
-    refined by maximising the windowed discrete-time Fourier transform on finer and finer grids
-    (to about 1e-3 bin).
+    The pattern's own lattice lobes (in the zero order, |O|^2) can be stronger than the carrier
+    peak, most of all when a curved reference spreads the carrier over many bins. So:
+
+    1. With a ``background`` frame (no specimen), the carrier is its strongest peak: the
+       preferred source, as the established DHM tools advise.
+    2. With a set-up, the peak is first sought within ``search_cpp`` of the set-up's carrier
+       (default: half the side band's radius NA / lambda); a peak that stands out there is it.
+    3. Otherwise (or when nothing stands out there), the whole half plane of the set-up's
+       carrier (fx > 0 without a set-up) outside a disc of ``exclude_cpp`` around DC is
+       searched, and peaks that carry a second harmonic (lattice lobes of the zero order; a
+       side band has nothing at twice its frequency) are passed over.
+
+    The chosen bin is refined by maximising the windowed discrete-time Fourier transform on
+    finer and finer grids (to about 1e-3 bin).
 
     Args:
         hologram: real image (H, W).
-        setup: gives the expected half plane; optional.
+        setup: gives the expected carrier; optional.
         min_ratio: the peak must be this many times the median spectral amplitude.
-        exclude_cpp: radius of the excluded zero-order disc, cycles/pixel.
+        exclude_cpp: radius of the excluded zero-order disc in the open search, cycles/pixel.
+        search_cpp: radius of the search around the set-up's carrier, cycles/pixel.
+        background: a frame of the same instrument without the specimen (flat mirror).
 
     Raises:
         NoCarrierError: no peak stands out; the message gives the strongest one seen.
     """
+    if background is not None:
+        peak = detect_carrier(background, setup, min_ratio=min_ratio, exclude_cpp=exclude_cpp,
+                              search_cpp=search_cpp)
+        return dataclasses.replace(peak, source="background")
     img = as_real_image(hologram)
     h, w = img.shape
     img = (img - img.mean()) * _hann2d(h, w, img.device)
@@ -86,27 +182,68 @@ def detect_carrier(hologram: Any, setup: SetUp | None = None, *, min_ratio: floa
     ref = setup.carrier_cpp if setup is not None else (1.0, 0.0)
     half = (fx * ref[0] + fy * ref[1]) > 0
     region = half & ((fx ** 2 + fy ** 2) > exclude_cpp ** 2)
-    masked = torch.where(region, spec, torch.zeros_like(spec))
-    flat_idx = int(masked.argmax())
-    iy, ix = divmod(flat_idx, w)
+    median = max(float(spec[region].median()), 1e-30)
+
+    choice, source, rejected, others = None, "search", [], []
+    if setup is not None:
+        radius = search_cpp if search_cpp is not None else 0.5 * setup.passband_radius_cpp
+        near = region & (((fx - ref[0]) ** 2 + (fy - ref[1]) ** 2) <= radius ** 2)
+        cands = [c for c in _local_maxima(spec, near, _CANDIDATES)
+                 if not _is_lattice_lobe(spec, *c)]
+        if cands and float(spec[cands[0]]) / median >= min_ratio:
+            choice, source = cands[0], "set-up"
+            others = cands[1:]
+    if choice is None:
+        cands = _local_maxima(spec, region, _CANDIDATES)
+        kept = []
+        for c in cands:
+            if _is_lattice_lobe(spec, *c):
+                rejected.append(c)
+            else:
+                kept.append(c)
+        if not kept:
+            kept = cands[:1]
+        if not kept or float(spec[kept[0]]) / median < min_ratio:
+            best = kept[0] if kept else (0, 0)
+            fx0, fy0 = float(fx[0, best[1]]), float(fy[best[0], 0])
+            ratio = float(spec[best]) / median if kept else 0.0
+            raise NoCarrierError(
+                f"no off-axis carrier found: the strongest peak outside the zero order is at "
+                f"(fx, fy) = ({fx0:+.4f}, {fy0:+.4f}) cycles/px, only {ratio:.1f} x the median "
+                f"spectral amplitude (a carrier needs >= {min_ratio:g} x). Is this an off-axis "
+                f"hologram?")
+        choice = kept[0]
+        others = kept[1:]
+        rejected = [c for c in rejected if float(spec[c]) > float(spec[choice])]
+    iy, ix = choice
     peak = float(spec[iy, ix])
-    median = float(spec[region].median())
-    ratio = peak / max(median, 1e-30)
+    # Peaks within a spread carrier's own disc are not rivals.
+    rivals = [float(spec[c]) for c in others
+              if math.hypot(((c[0] - iy + h // 2) % h - h // 2) / h,
+                            ((c[1] - ix + w // 2) % w - w // 2) / w) > _RIVAL_DISTANCE_CPP]
+    margin = peak / max(rivals) if rivals else math.inf
     fx0, fy0 = float(fx[0, ix]), float(fy[iy, 0])
-    if ratio < min_ratio:
-        raise NoCarrierError(
-            f"no off-axis carrier found: the strongest peak outside the zero order is at "
-            f"(fx, fy) = ({fx0:+.4f}, {fy0:+.4f}) cycles/px, only {ratio:.1f} x the median "
-            f"spectral amplitude (a carrier needs >= {min_ratio:g} x). Is this an off-axis "
-            f"hologram?")
     cx, cy = torch.tensor(fx0, dtype=torch.float64), torch.tensor(fy0, dtype=torch.float64)
-    for half_span, n in ((0.6, 13), (0.1, 11), (0.01, 11)):
+    spans: tuple[tuple[float, int], ...] = ((0.6, 13), (0.1, 11), (0.01, 11))
+    if setup is not None and setup.curvature_per_um:
+        # A curved reference spreads the carrier over a disc whose highest bin is not its
+        # centre: refine on the frame times exp(-i psi), where the side band is flat again.
+        bend = curvature_phase((h, w), setup.pixel_um, setup.wavelength_um,
+                               setup.curvature_per_um, device=img.device)
+        img = img * torch.polar(torch.ones_like(bend), -bend)
+        spans = ((6.0, 25),) + spans
+    for half_span, n in spans:
         offs_x = torch.linspace(-half_span, half_span, n, dtype=torch.float64) / w
         offs_y = torch.linspace(-half_span, half_span, n, dtype=torch.float64) / h
         vals = _dtft_grid(img, cx + offs_x, cy + offs_y)
         jy, jx = divmod(int(vals.argmax()), n)
         cx, cy = cx + offs_x[jx], cy + offs_y[jy]
-    return CarrierPeak(float(cx), float(cy), ratio)
+    offset = (math.hypot(float(cx) - ref[0], float(cy) - ref[1]) if setup is not None
+              else math.nan)
+    return CarrierPeak(float(cx), float(cy), peak / median, source=source, margin=margin,
+                       width_bins=_half_width(spec, iy, ix), offset_cpp=offset,
+                       rejected=tuple((float(fx[0, c[1]]), float(fy[c[0], 0]))
+                                      for c in rejected))
 
 
 def sideband_filter(shape: tuple[int, int], radius_cpp: float, *, edge: float = 0.1,
@@ -145,7 +282,9 @@ def _crop_shape(crop: int | tuple[int, int] | None, shape: tuple[int, int]
 def demodulate(hologram: Any, setup: SetUp, *, carrier_cpp: tuple[float, float] | None = None,
                crop: int | tuple[int, int] | None = None, background: Any = None,
                reference_phase: Any = None, remove_tilt: bool = False,
-               filter_edge: float = 0.1, compensate_pixels: bool = True) -> Field:
+               filter_edge: float = 0.1, compensate_pixels: bool = True,
+               compensate_optics: bool = True,
+               origin_px: tuple[int, int] | None = None) -> Field:
     """Demodulate an off-axis hologram into the complex object field at the camera plane.
 
     Steps: (optional) detection of the carrier, FFT, circular side-band filter of radius
@@ -169,6 +308,13 @@ def demodulate(hologram: Any, setup: SetUp, *, carrier_cpp: tuple[float, float] 
         compensate_pixels: divide the side band by the pixel-integration transfer function
             sinc(ff fx) sinc(ff fy) of the set-up's camera (fill factor ff), which otherwise
             tilts the spectrum of the 2.66 px fringes.
+        compensate_optics: remove the set-up's curvature (:attr:`SetUp.curvature_per_um`; not
+            when a ``background`` is given, whose phase holds it already) and divide out its
+            aberrations (:class:`Aberrations`), so that refocusing by Z gives the in-focus
+            field of an ideal instrument.
+        origin_px: (row, col) of this frame's top-left pixel in the set-up's full frame, when
+            the frame is a window of it: it places the curvature's centre (default: a frame
+            centred on the full frame).
 
     Returns:
         Field: complex64 values (H, W) (or the crop), in the units of the side band (DN), and
@@ -179,7 +325,8 @@ def demodulate(hologram: Any, setup: SetUp, *, carrier_cpp: tuple[float, float] 
     holo = as_real_image(hologram, batch=True)
     h, w = holo.shape[-2:]
     if carrier_cpp is None:
-        carrier_cpp = detect_carrier(holo if holo.ndim == 2 else holo[0], setup).cpp
+        carrier_cpp = detect_carrier(holo if holo.ndim == 2 else holo[0], setup,
+                                     background=background).cpp
     fxc, fyc = (float(c) for c in carrier_cpp)
     radius = setup.passband_radius_cpp
     out_shape = _crop_shape(crop, (h, w)) or (h, w)
@@ -197,12 +344,19 @@ def demodulate(hologram: Any, setup: SetUp, *, carrier_cpp: tuple[float, float] 
                              f"{tuple(bg.shape)}")
         bg_values = _sideband(bg, (fxc, fyc), radius, out_shape, filter_edge, fill)
         values = values * torch.exp(-1j * bg_values.angle())
+    elif compensate_optics and setup.curvature_per_um:
+        crow, ccol = curvature_centre(setup, (h, w), origin_px)
+        oh, ow = values.shape[-2:]
+        centre = ((crow - h // 2) * oh / h + oh // 2, (ccol - w // 2) * ow / w + ow // 2)
+        values = remove_curvature(values, pixel_um, setup, centre_px=centre)
     if reference_phase is not None:
         ref = torch.as_tensor(reference_phase, dtype=torch.float32)
         if tuple(ref.shape) != tuple(values.shape[-2:]):
             raise ValueError(f"reference_phase must have the output shape "
                              f"{tuple(values.shape[-2:])}, got {tuple(ref.shape)}")
         values = values * torch.polar(torch.ones_like(ref), -ref)
+    if compensate_optics:
+        values = remove_aberrations(values, pixel_um, setup)
     field = Field(values, pixel_um, (fxc, fyc))
     if remove_tilt:
         if values.ndim != 2:
@@ -257,10 +411,12 @@ class FocusedSideband:
         shape: (H, W) of the frames; default the set-up's.
         crop: side of the output grid; it must hold the side band (about 2.2 NA / lambda).
         filter_edge: relative width of the filter's raised-cosine edge.
+        origin_px: (row, col) of the frames' top-left pixel in the set-up's full frame (see
+            :func:`demodulate`).
     """
 
     def __init__(self, setup: SetUp, shape: tuple[int, int] | None = None, *, crop: int = 512,
-                 filter_edge: float = 0.1):
+                 filter_edge: float = 0.1, origin_px: tuple[int, int] | None = None):
         if not isinstance(setup, SetUp):
             raise TypeError(f"setup must be a holopose.SetUp, got {type(setup).__name__}")
         h, w = tuple(shape) if shape is not None else setup.shape
@@ -298,6 +454,18 @@ class FocusedSideband:
         arg = 1 / lam ** 2 - fo_x ** 2 - fo_y ** 2
         self.kz = (torch.sqrt(arg.clamp_min(0)) - 1 / lam).float()   # piston removed
         self.pixel_um = setup.pixel_um * h / oh
+        # The instrument's optics (DESIGN: the set-up's curvature and aberrations), taken out
+        # as demodulate does: the curvature on the cropped grid, the pupil phase on the block.
+        self.unbend = self.pupil = None
+        if setup.curvature_per_um:
+            crow, ccol = curvature_centre(setup, (h, w), origin_px)
+            centre = ((crow - h // 2) * oh / h + oh // 2, (ccol - w // 2) * ow / w + ow // 2)
+            bend = curvature_phase((oh, ow), self.pixel_um, lam, setup.curvature_per_um,
+                                   centre_px=centre)
+            self.unbend = torch.polar(torch.ones_like(bend), -bend).to(torch.complex64)
+        if setup.aberrations.any:
+            wpup = pupil_phase(fo_x, fo_y, setup.aberrations, setup.na, lam)
+            self.pupil = torch.polar(torch.ones_like(wpup), -wpup).to(torch.complex64)
         self.u = (torch.arange(ow, dtype=torch.float64) - ow // 2) * (w / ow)
         self.v = (torch.arange(oh, dtype=torch.float64) - oh // 2) * (h / oh)
 
@@ -325,6 +493,10 @@ class FocusedSideband:
             block: a side-band block from :meth:`spectrum`, to refocus one frame at several Z.
         """
         spec = self.spectrum(hologram) if block is None else block
+        if self.unbend is not None:
+            spec = torch.fft.fft2(torch.fft.ifft2(spec) * self.unbend)
+        if self.pupil is not None:
+            spec = spec * self.pupil
         phase = (2 * math.pi * float(z_um)) * self.kz
         values = torch.fft.ifft2(spec * torch.polar(torch.ones_like(phase), phase))
         ramp_x = -2 * math.pi * (self.dx + float(tilt_cpp[0])) * self.u

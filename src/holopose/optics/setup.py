@@ -16,7 +16,19 @@ from typing import Any
 
 import tomli_w
 
-__all__ = ["CameraModel", "PatternSpec", "SetUp"]
+__all__ = ["CameraModel", "PatternSpec", "Aberrations", "Dust", "SetUp"]
+
+
+#: The reference instrument's carrier (fx, fy), cycles/px, measured sub-bin on a real frame
+#: (reference/FACTS-dhm.md); before 0.2 the default had its two axes swapped.
+REFERENCE_CARRIER_CPP: tuple[float, float] = (0.2564, -0.2729)
+#: Object-space pixel of the camera plane with the curvature removed, um. On the real frame the
+#: lattice gives 0.61432 um/px refocused at 108 um and 0.61453 at 117.5 um without curvature
+#: compensation: the refocused pixel is p / (1 + c d), so c = -(dp/dd) / p = -3.6e-5 /um and
+#: p = 0.6145 (1 - 3.6e-5 x 116) = 0.6119 um (docs: real frames). Koala's nominal is 0.6107.
+REFERENCE_PIXEL_UM: float = 0.6119
+#: Curvature of the demodulated object wave on the reference instrument, 1/um (see above).
+REFERENCE_CURVATURE_PER_UM: float = -3.6e-5
 
 
 def _require(condition: bool, name: str, expected: str, value: Any) -> None:
@@ -77,6 +89,11 @@ class PatternSpec:
         dot_shape: "square" (the mask's shape) or "disc".
         dot_amplitude: reflectance amplitude of a dot relative to the background (background = 1).
         dot_height_um: height of a dot above the background, um (reflection phase 4 pi h / lambda).
+        rim_width_um: width of a band along the inside of each dot's edge with its own
+            reflectance (0 = none): the dot is then a core of side ``dot_size_um - 2 rim`` and a
+            rim around it, as a relief dot whose edges reflect differently.
+        rim_amplitude, rim_height_um: the rim's reflectance amplitude and height, as for the
+            dot (used only when ``rim_width_um > 0``).
     """
 
     code_bits: int = 12
@@ -85,6 +102,9 @@ class PatternSpec:
     dot_shape: str = "square"
     dot_amplitude: float = 0.8
     dot_height_um: float = 0.06
+    rim_width_um: float = 0.0
+    rim_amplitude: float = 1.0
+    rim_height_um: float = 0.0
 
     def __post_init__(self) -> None:
         _require(isinstance(self.code_bits, int) and 4 <= self.code_bits <= 12,
@@ -99,11 +119,91 @@ class PatternSpec:
                  "PatternSpec.dot_amplitude", "a finite number >= 0", self.dot_amplitude)
         _require(_finite(self.dot_height_um), "PatternSpec.dot_height_um", "a finite number",
                  self.dot_height_um)
+        _require(_finite(self.rim_width_um) and 0 <= self.rim_width_um < self.dot_size_um / 2,
+                 "PatternSpec.rim_width_um", f"in [0, dot_size_um / 2 = {self.dot_size_um / 2})",
+                 self.rim_width_um)
+        _require(_finite(self.rim_amplitude) and self.rim_amplitude >= 0,
+                 "PatternSpec.rim_amplitude", "a finite number >= 0", self.rim_amplitude)
+        _require(_finite(self.rim_height_um), "PatternSpec.rim_height_um", "a finite number",
+                 self.rim_height_um)
 
     @property
     def sites_per_axis(self) -> int:
         """L = 3 (2^N + N - 2)."""
         return 3 * (2 ** self.code_bits + self.code_bits - 2)
+
+
+@dataclass(frozen=True)
+class Aberrations:
+    """Objective aberrations as a phase over the pupil (Seidel terms, no defocus part).
+
+    With rho = |f| / (NA / lambda) the normalised pupil radius (f: the object wave's spatial
+    frequency, cycles/um) and theta its azimuth from image +x towards +y, the pupil phase is
+
+        W(f) = spherical_rad rho^4 + astigmatism_rad rho^2 cos(2 (theta - astigmatism_angle_rad))
+               + coma_rad rho^3 cos(theta - coma_angle_rad)
+
+    in radians of the object wave's phase. Zero everywhere for an ideal objective. Pure Seidel
+    terms are used (no balancing defocus), so Z keeps its paraxial meaning.
+    """
+
+    spherical_rad: float = 0.0
+    astigmatism_rad: float = 0.0
+    astigmatism_angle_rad: float = 0.0
+    coma_rad: float = 0.0
+    coma_angle_rad: float = 0.0
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            _require(_finite(value), f"Aberrations.{f.name}", "a finite number (rad)", value)
+
+    @property
+    def any(self) -> bool:
+        """True when some term is not zero."""
+        return bool(self.spherical_rad or self.astigmatism_rad or self.coma_rad)
+
+
+@dataclass(frozen=True)
+class Dust:
+    """Dust particles and defects on the target (simulation only; see
+    :func:`holopose.simulate.dust_transmission`).
+
+    Attributes:
+        density_per_mm2: mean number of particles per mm^2 of target (0 = clean).
+        diameter_um: (smallest, largest) particle diameter, um (uniform between).
+        opacity: (lowest, highest) share of the amplitude a particle blocks, in [0, 1].
+        seed: which particles: the same seed puts the same particles at the same pattern
+            coordinates.
+        cell_um: side of the pattern cells that draw their particles independently, um.
+    """
+
+    density_per_mm2: float = 0.0
+    diameter_um: tuple[float, float] = (1.0, 8.0)
+    opacity: tuple[float, float] = (0.5, 1.0)
+    seed: int = 0
+    cell_um: float = 200.0
+
+    def __post_init__(self) -> None:
+        for name in ("diameter_um", "opacity"):
+            value = getattr(self, name)
+            if isinstance(value, list):
+                object.__setattr__(self, name, tuple(value))
+        _require(_finite(self.density_per_mm2) and self.density_per_mm2 >= 0,
+                 "Dust.density_per_mm2", "a finite number >= 0", self.density_per_mm2)
+        _require(isinstance(self.diameter_um, tuple) and len(self.diameter_um) == 2
+                 and all(_finite(d) for d in self.diameter_um)
+                 and 0 < self.diameter_um[0] <= self.diameter_um[1],
+                 "Dust.diameter_um", "(smallest, largest) with 0 < smallest <= largest",
+                 self.diameter_um)
+        _require(isinstance(self.opacity, tuple) and len(self.opacity) == 2
+                 and all(_finite(o) for o in self.opacity)
+                 and 0 <= self.opacity[0] <= self.opacity[1] <= 1,
+                 "Dust.opacity", "(lowest, highest) in [0, 1]", self.opacity)
+        _require(isinstance(self.seed, int) and not isinstance(self.seed, bool)
+                 and self.seed >= 0, "Dust.seed", "an integer >= 0", self.seed)
+        _require(_finite(self.cell_um) and self.cell_um > 0, "Dust.cell_um",
+                 "a finite number > 0", self.cell_um)
 
 
 @dataclass(frozen=True)
@@ -127,12 +227,21 @@ class SetUp:
             half height.
         camera: the camera model.
         pattern: the target.
+        curvature_per_um: the quadratic phase that the demodulated object wave carries, as a
+            curvature c (1/um, object space): the field at the camera plane is the flat-reference
+            field times exp(i pi c (x^2 + y^2) / lambda), x, y in um from the centre pixel
+            (W/2, H/2). It comes from a curved reference wave or a non-telecentric objective;
+            :func:`holopose.optics.demodulate` removes it (a numerical parametric lens), so that
+            Z keeps one meaning and the pixel does not change with Z. 0 = flat.
+        aberrations: the objective's pupil phase (:class:`Aberrations`); simulated frames
+            carry it, and demodulation divides it out of the side band.
+        dust: dust and defects on the target (:class:`Dust`), for simulated frames.
     """
 
     wavelength_um: float = 0.675
-    pixel_um: float = 0.6107
+    pixel_um: float = REFERENCE_PIXEL_UM
     na: float = 0.2
-    carrier_cpp: tuple[float, float] = (281 / 1024, -263 / 1024)
+    carrier_cpp: tuple[float, float] = REFERENCE_CARRIER_CPP
     shape: tuple[int, int] = (1024, 1024)
     reflection: bool = True
     reference_dn: float = 84.0
@@ -141,6 +250,9 @@ class SetUp:
     envelope_offset: tuple[float, float] = (0.12, -0.08)
     camera: CameraModel = field(default_factory=CameraModel)
     pattern: PatternSpec = field(default_factory=PatternSpec)
+    curvature_per_um: float = REFERENCE_CURVATURE_PER_UM
+    aberrations: Aberrations = field(default_factory=Aberrations)
+    dust: Dust = field(default_factory=Dust)
 
     def __post_init__(self) -> None:
         # Accept lists (TOML arrays) for the tuple fields, and store tuples.
@@ -152,6 +264,10 @@ class SetUp:
             object.__setattr__(self, "camera", CameraModel(**self.camera))
         if isinstance(self.pattern, dict):
             object.__setattr__(self, "pattern", PatternSpec(**self.pattern))
+        if isinstance(self.aberrations, dict):
+            object.__setattr__(self, "aberrations", Aberrations(**self.aberrations))
+        if isinstance(self.dust, dict):
+            object.__setattr__(self, "dust", Dust(**self.dust))
         _require(_finite(self.wavelength_um) and 0.1 <= self.wavelength_um <= 20,
                  "SetUp.wavelength_um", "a finite wavelength in [0.1, 20] um", self.wavelength_um)
         _require(_finite(self.pixel_um) and self.pixel_um > 0, "SetUp.pixel_um",
@@ -177,6 +293,12 @@ class SetUp:
                  self.camera)
         _require(isinstance(self.pattern, PatternSpec), "SetUp.pattern", "a PatternSpec",
                  self.pattern)
+        _require(_finite(self.curvature_per_um) and abs(self.curvature_per_um) < 0.01,
+                 "SetUp.curvature_per_um", "a finite curvature 1/R with |R| > 100 um",
+                 self.curvature_per_um)
+        _require(isinstance(self.aberrations, Aberrations), "SetUp.aberrations",
+                 "an Aberrations", self.aberrations)
+        _require(isinstance(self.dust, Dust), "SetUp.dust", "a Dust", self.dust)
         radius = self.passband_radius_cpp
         _require(radius < 0.5, "SetUp.na",
                  f"small enough that the pupil NA/lambda fits the camera's Nyquist band "
@@ -216,6 +338,28 @@ class SetUp:
         """The reference set-up: the FEMTO-ST 10x Lyncee-Tec DHM in reflection (DESIGN.md 3)."""
         return cls()
 
+    @classmethod
+    def legacy_v01(cls) -> "SetUp":
+        """The default set-up of holopose 0.1: carrier axes swapped, Koala's nominal pixel, no
+        curvature. The shipped models of 0.1 (tinygedanken-1, xynet-1) were trained on it."""
+        return cls(pixel_um=0.6107, carrier_cpp=(281 / 1024, -263 / 1024), curvature_per_um=0.0)
+
+    def differences(self, other: "SetUp", *, rtol: float = 1e-3) -> list[str]:
+        """What differs between two set-ups, one line a field ("name: self vs other"); numbers
+        within ``rtol`` (relative, or absolute for values near 0) count as equal."""
+        def walk(a: Any, b: Any, name: str, out: list[str]) -> None:
+            if isinstance(a, dict) and isinstance(b, dict):
+                for key in sorted(set(a) | set(b)):
+                    walk(a.get(key), b.get(key), f"{name}.{key}" if name else key, out)
+            elif isinstance(a, list) and isinstance(b, list) and len(a) == len(b):
+                if any(_differ(x, y, rtol) for x, y in zip(a, b)):
+                    out.append(f"{name}: {a} vs {b}")
+            elif _differ(a, b, rtol):
+                out.append(f"{name}: {a} vs {b}")
+        out: list[str] = []
+        walk(self.to_dict(), other.to_dict(), "", out)
+        return out
+
     def replace(self, **changes: Any) -> "SetUp":
         """A copy with some fields changed (validated again)."""
         return dataclasses.replace(self, **changes)
@@ -223,11 +367,13 @@ class SetUp:
     # ----------------------------------------------------------------- serialisation
     def to_dict(self) -> dict[str, Any]:
         """Plain nested dict (lists for tuples), as written to TOML, JSON and HDF5 attributes."""
-        out = dataclasses.asdict(self)
-        for key, value in list(out.items()):
-            if isinstance(value, tuple):
-                out[key] = list(value)
-        return out
+        def plain(value: Any) -> Any:
+            if isinstance(value, dict):
+                return {k: plain(v) for k, v in value.items()}
+            if isinstance(value, (tuple, list)):
+                return [plain(v) for v in value]
+            return value
+        return plain(dataclasses.asdict(self))
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "SetUp":
@@ -239,7 +385,8 @@ class SetUp:
         if unknown:
             raise ValueError(f"unknown SetUp field(s) {unknown}; expected some of {sorted(known)}")
         data = dict(data)
-        for key, sub in (("camera", CameraModel), ("pattern", PatternSpec)):
+        for key, sub in (("camera", CameraModel), ("pattern", PatternSpec),
+                         ("aberrations", Aberrations), ("dust", Dust)):
             if key in data:
                 value = data[key]
                 if not isinstance(value, dict):
@@ -274,6 +421,12 @@ class SetUp:
         text = tomli_w.dumps({"setup": self.to_dict()})
         atomic_write_bytes(path, text.encode())
         return path
+
+
+def _differ(a: Any, b: Any, rtol: float) -> bool:
+    if isinstance(a, bool) or isinstance(b, bool) or not (_finite(a) and _finite(b)):
+        return a != b
+    return abs(a - b) > rtol * max(abs(a), abs(b))
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:

@@ -34,6 +34,7 @@ import torch
 
 from holopose.optics._checks import as_real_image
 from holopose.optics.setup import SetUp
+from holopose.optics.wavefront import curvature_centre, curvature_phase, pupil_phase
 
 __all__ = ["LobeMeter", "LobeMeasurement", "FINE_ORDERS", "CODE_ORDERS", "z_span_um"]
 
@@ -118,10 +119,12 @@ class LobeMeter:
         setup: the set-up (carrier, wavelength, pixel, pattern period).
         shape: (H, W) of the frames; default the set-up's.
         iterations: Newton steps on each lobe's frequency when no guess is given.
+        origin_px: (row, col) of the frames' top-left pixel in the set-up's full frame, which
+            places the set-up's curvature (default: frames centred on the full frame).
     """
 
     def __init__(self, setup: SetUp, shape: tuple[int, int] | None = None, *,
-                 iterations: int = 3):
+                 iterations: int = 3, origin_px: tuple[int, int] | None = None):
         if not isinstance(setup, SetUp):
             raise TypeError(f"setup must be a holopose.SetUp, got {type(setup).__name__}")
         h, w = tuple(shape) if shape is not None else setup.shape
@@ -139,6 +142,16 @@ class LobeMeter:
         wx = torch.cos(math.pi * self.u / w) ** 2
         wy = torch.cos(math.pi * self.v / h) ** 2
         self.window = (wy[:, None] * wx[None, :]).float()
+        # A curved set-up's side band is a chirp: each lobe's sum over the window then loses
+        # most of its magnitude (the weak code-period lobes sink into the noise). The frame
+        # times exp(-i psi) has a flat side band again; the zero order and the conjugate band,
+        # far away in frequency, are spread further and do not matter.
+        self.dechirp = None
+        if setup.curvature_per_um:
+            bend = curvature_phase((h, w), setup.pixel_um, setup.wavelength_um,
+                                   setup.curvature_per_um,
+                                   centre_px=curvature_centre(setup, (h, w), origin_px))
+            self.dechirp = torch.polar(torch.ones_like(bend), -bend).to(torch.complex64)
         m0 = float(wx.sum() * wy.sum())
         self.m2 = (float((wx * self.u ** 2).sum() * wy.sum()) / m0,
                    float((wy * self.v ** 2).sum() * wx.sum()) / m0)
@@ -172,13 +185,27 @@ class LobeMeter:
         cx, sx = torch.cos(ax).float(), torch.sin(ax).float()
         u, u2 = self.u32, self.u32 * self.u32
         cols = [cx, sx, cx[:k] * u, sx[:k] * u, cx[:k] * u2, sx[:k] * u2]
-        rows = (wimg @ torch.cat(cols, 0).T.contiguous()).double()   # (H, 2(K+J) + 4K)
-        ey = torch.polar(torch.ones_like(ay), ay).T                    # (H, K+J)
+        kernel = torch.cat(cols, 0).T.contiguous()
         n = k + j
-        r = torch.complex(rows[:, :n], rows[:, n:2 * n])
+        # Column blocks (cos, sin) of each sum: n, n, k, k, k, k wide.
+        edges = np.cumsum([0, n, n, k, k, k, k])
+        if wimg.is_complex():
+            # A de-chirped frame (a curved set-up): (wr + i wi)(c + i s) per block.
+            re, im = (wimg.real @ kernel).double(), (wimg.imag @ kernel).double()
+
+            def block(b: int) -> torch.Tensor:
+                (c0, c1), (s0, s1) = edges[2 * b:2 * b + 2], edges[2 * b + 1:2 * b + 3]
+                return torch.complex(re[:, c0:c1] - im[:, s0:s1], re[:, s0:s1] + im[:, c0:c1])
+        else:
+            rows = (wimg @ kernel).double()                           # (H, 2(K+J) + 4K)
+
+            def block(b: int) -> torch.Tensor:
+                (c0, c1), (s0, s1) = edges[2 * b:2 * b + 2], edges[2 * b + 1:2 * b + 3]
+                return torch.complex(rows[:, c0:c1], rows[:, s0:s1])
+        ey = torch.polar(torch.ones_like(ay), ay).T                    # (H, K+J)
+        r = block(0)
         a = (ey * r).sum(0).numpy()
-        ru = torch.complex(rows[:, 2 * n:2 * n + k], rows[:, 2 * n + k:2 * n + 2 * k])
-        ruu = torch.complex(rows[:, 2 * n + 2 * k:2 * n + 3 * k], rows[:, 2 * n + 3 * k:])
+        ru, ruu = block(1), block(2)
         v = self.v[:, None]
         eyk, rk = ey[:, :k], r[:, :k]
         moments = ((eyk * ru).sum(0).numpy(), (eyk * v * rk).sum(0).numpy(),
@@ -239,8 +266,10 @@ class LobeMeter:
         """Integer-bin estimates of the DC (carrier + tilt) and the two lattice vectors."""
         if not hasattr(self, "_rows"):
             self._search_grid()
-        spec = torch.fft.rfft2(wimg) if self._half else torch.fft.fft2(wimg)
-        mag = spec[self._rows][:, self._cols].abs().double()
+        if self._half and not wimg.is_complex():
+            mag = torch.fft.rfft2(wimg)[self._rows][:, self._cols].abs().double()
+        else:
+            mag = torch.fft.fft2(wimg)[self._rows][:, self._cols % self.shape[1]].abs().double()
         fx, fy = self._bin_fx, self._bin_fy
         g0 = self.g_nominal
         rad = torch.sqrt((fx - self.carrier[0]) ** 2 + (fy - self.carrier[1]) ** 2)
@@ -294,6 +323,8 @@ class LobeMeter:
             raise ValueError(f"the frame is {img.shape[0]} x {img.shape[1]} px, this meter "
                              f"measures {self.shape[0]} x {self.shape[1]} px frames")
         wimg = (img - img.mean()) * self.window
+        if self.dechirp is not None:
+            wimg = wimg * self.dechirp
         if lattice is None:
             found = self._search(wimg)
             if isinstance(found, str):
@@ -369,6 +400,12 @@ class LobeMeter:
         phase = np.angle(a)
         sig = np.where(snr > 0, 1.0 / (np.sqrt(2) * snr), np.inf)   # phase noise per lobe
         obj = (f - self.carrier) / self.setup.pixel_um              # cycles/um
+        if self.setup.aberrations.any:
+            # Each lobe passed the pupil at its own frequency: take the set-up's pupil phase
+            # out, so that the pair sums hold only the defocus.
+            phase = phase - pupil_phase(torch.from_numpy(obj[:, 0]), torch.from_numpy(obj[:, 1]),
+                                        self.setup.aberrations, self.setup.na,
+                                        self.setup.wavelength_um).numpy()
         lam = self.setup.wavelength_um
         kz = np.sqrt(np.clip(1 / lam ** 2 - (obj ** 2).sum(1), 0, None)) - 1 / lam
         index = {tuple(np.round(o, 6)): i for i, o in enumerate(orders)}

@@ -1,7 +1,8 @@
 """Rendering of the megarena pattern's complex reflectance at any pose on any pixel grid.
 
 r(x, y) = a(x, y) exp(i phi(x, y)): a = 1 and phi = 0 on the background, a = dot_amplitude and
-phi = (4 pi / lambda) dot_height on a dot (reflection), times the phase of the tilted surface.
+phi = (4 pi / lambda) dot_height on a dot (reflection), times the phase of the tilted surface;
+a dot with a rim (``PatternSpec.rim_width_um``) has its own a, phi on the band along its edge.
 Since r = 1 + (r_dot - 1) D with D the 0/1 dot indicator, r is linear in D and D can be built
 exactly in the Fourier domain: D is a sum of shifted squares, and inside the pattern frame it is
 separable row by row, so its spectrum is evaluated analytically (no aliasing at all) on the DFT
@@ -9,6 +10,7 @@ frequencies of the grid within a chosen band. A supersampled renderer is kept fo
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Literal
 
@@ -273,7 +275,21 @@ def render_reflectance(pattern: PatternSpec, pose: Pose, *, shape: tuple[int, in
     dots = render_dots(pattern, pose, shape=shape, pixel_um=pixel_um, centre_px=centre_px,
                        band_cpp=band_cpp, method=method, supersample=supersample, device=device)
     kappa = dot_reflectance(pattern, wavelength_um, reflection) - 1.0
-    r = 1.0 + torch.complex(dots * kappa.real, dots * kappa.imag)
+    if pattern.rim_width_um > 0:
+        # A dot = its core (kappa) + a rim band along its edge (kappa_rim): r is still linear
+        # in the two indicators, each rendered exactly.
+        core_spec = dataclasses.replace(pattern, dot_size_um=pattern.dot_size_um
+                                        - 2 * pattern.rim_width_um, rim_width_um=0.0)
+        core = render_dots(core_spec, pose, shape=shape, pixel_um=pixel_um,
+                           centre_px=centre_px, band_cpp=band_cpp, method=method,
+                           supersample=supersample, device=device)
+        k_rim = (pattern.rim_amplitude * np.exp(1j * (4 if reflection else 2) * math.pi
+                                                / wavelength_um * pattern.rim_height_um) - 1.0)
+        rim = dots - core
+        r = 1.0 + torch.complex(core * kappa.real + rim * k_rim.real,
+                                core * kappa.imag + rim * k_rim.imag)
+    else:
+        r = 1.0 + torch.complex(dots * kappa.real, dots * kappa.imag)
     if pose.beta_rad or pose.gamma_rad or pose.piston_um:
         h, w = shape
         crow, ccol = (h // 2, w // 2) if centre_px is None else centre_px

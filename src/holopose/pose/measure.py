@@ -16,7 +16,7 @@ from typing import Any
 
 from holopose.focus import estimate_z
 from holopose.focus.estimate import talbot_prior_um
-from holopose.optics import reconstruct
+from holopose.optics import demodulate, propagate
 from holopose.optics.setup import SetUp
 from holopose.pattern.decode import PatternPose, decode_pattern
 
@@ -73,7 +73,8 @@ def _quarter_turn_distance(alpha: float) -> float:
 
 
 def measure_pose(hologram: Any, setup: SetUp, *, z_method: str = "talbot",
-                 z_range_um: tuple[float, float] | None = None) -> MeasuredPose:
+                 z_range_um: tuple[float, float] | None = None,
+                 origin_px: tuple[int, int] | None = None) -> MeasuredPose:
     """The pose of the pattern in one off-axis hologram (H, W), raw DN.
 
     Args:
@@ -85,6 +86,9 @@ def measure_pose(hologram: Any, setup: SetUp, *, z_method: str = "talbot",
         z_range_um: the Z range to search (classical), to check the model against, or (talbot)
             the range the target may be in: beyond the Talbot range the classical autofocus
             first gives a coarse Z.
+        origin_px: (row, col) of the frame's top-left pixel in the set-up's full frame, when
+            the frame is a window of it: it places the set-up's curvature, whose centre is the
+            full frame's (default: a window centred on the full frame).
 
     With "talbot", the code is read on a 512 x 512 reconstruction with the lattice the lobes
     measured (:class:`holopose.pose.spectral.AbsoluteMeter`); for many frames of one shape, use
@@ -105,7 +109,8 @@ def measure_pose(hologram: Any, setup: SetUp, *, z_method: str = "talbot",
 
     def decode_at(z: float) -> PatternPose:
         t0 = time.perf_counter()
-        field_at_z = reconstruct(hologram, setup, z, carrier_cpp=setup.carrier_cpp)
+        field_at_z = propagate(demodulate(hologram, setup, carrier_cpp=setup.carrier_cpp,
+                                          origin_px=origin_px), z, setup)
         times["reconstruct"] = times.get("reconstruct", 0.0) + (time.perf_counter() - t0) * 1e3
         t0 = time.perf_counter()
         res = decode_pattern(field_at_z, period_um=p, code_bits=bits, pixel_um=setup.pixel_um)
@@ -121,7 +126,7 @@ def measure_pose(hologram: Any, setup: SetUp, *, z_method: str = "talbot",
     fallback = ""
     method = z_method
     if z_method == "talbot":
-        return _measure_talbot(hologram, setup, z_range_um, t_start)
+        return _measure_talbot(hologram, setup, z_range_um, t_start, origin_px)
     if z_method == "classical":
         z = classical_z(z_range_um or (-250.0, 250.0))
         res = decode_at(z)
@@ -135,7 +140,11 @@ def measure_pose(hologram: Any, setup: SetUp, *, z_method: str = "talbot",
         times["z"] = (time.perf_counter() - t0) * 1e3
         z = float(est)
         search = z_range_um or tuple(model.z_range_um)
-        if est.extrapolated:
+        if est.setup_mismatch:
+            fallback = (f"{z_method} was trained on another set-up "
+                        f"({'; '.join(est.setup_mismatch)})")
+            res = None
+        elif est.extrapolated:
             fallback = (f"{z_method} extrapolated (Z = {z:.1f} um outside "
                         f"{est.z_range_um[0]:g}..{est.z_range_um[1]:g} um)")
             res = None
@@ -159,11 +168,11 @@ def measure_pose(hologram: Any, setup: SetUp, *, z_method: str = "talbot",
 
 
 def _measure_talbot(hologram: Any, setup: SetUp, z_range_um: tuple[float, float] | None,
-                    t_start: float) -> MeasuredPose:
+                    t_start: float, origin_px: tuple[int, int] | None = None) -> MeasuredPose:
     from holopose.optics._checks import as_real_image
     from holopose.pose.spectral import AbsoluteMeter
     img = as_real_image(hologram)
-    meter = AbsoluteMeter(setup, tuple(img.shape))
+    meter = AbsoluteMeter(setup, tuple(img.shape), origin_px=origin_px)
     fallback, times = "", {}
     t0 = time.perf_counter()
     prior = talbot_prior_um(img, setup, z_range_um)

@@ -85,16 +85,19 @@ class AbsoluteMeter:
         setup: the set-up.
         shape: (H, W) of the frames; default the set-up's.
         crop: side of the reduced reconstruction grid used for the code reading.
+        origin_px: (row, col) of the frames' top-left pixel in the set-up's full frame, for
+            windows of it (it places the set-up's curvature; default: centred frames).
     """
 
-    def __init__(self, setup: SetUp, shape: tuple[int, int] | None = None, *, crop: int = 512):
+    def __init__(self, setup: SetUp, shape: tuple[int, int] | None = None, *, crop: int = 512,
+                 origin_px: tuple[int, int] | None = None):
         if not isinstance(setup, SetUp):
             raise TypeError(f"setup must be a holopose.SetUp, got {type(setup).__name__}")
         self.setup = setup
         self.shape = tuple(shape) if shape is not None else tuple(setup.shape)
         crop = min(crop, *self.shape)
-        self.lobes = LobeMeter(setup, self.shape)
-        self.focus = FocusedSideband(setup, self.shape, crop=crop)
+        self.lobes = LobeMeter(setup, self.shape, origin_px=origin_px)
+        self.focus = FocusedSideband(setup, self.shape, crop=crop, origin_px=origin_px)
         self.scale = self.shape[1] / self.focus.out_shape[1]
         self.z_span_um = z_span_um(setup)
 

@@ -17,11 +17,12 @@ import torch
 
 from holopose.optics.propagate import transfer_function
 from holopose.optics.setup import SetUp
+from holopose.optics.wavefront import curvature_phase, pupil_phase
 from holopose.pattern.frame import Pose
 from holopose.pattern.render import render_reflectance
 
 __all__ = ["simulate_hologram", "simulate_batch", "object_field", "infocus_field",
-           "illumination_envelope",
+           "illumination_envelope", "dust_transmission",
            "padding_px", "make_generator", "Window"]
 
 #: (row0, col0, rows, cols) of a sub-window of the full camera frame.
@@ -128,12 +129,72 @@ def object_field(setup: SetUp, pose: Pose, *, window: Window | None = None,
                            centre_px=centre, band_cpp=band, device=device)
     taper = (_taper(ph, ph - 2 * _TAPER_PX, r.device).reshape(-1, 1)
              * _taper(pw, pw - 2 * _TAPER_PX, r.device).reshape(1, -1))
+    if setup.dust.density_per_mm2 > 0:
+        r = r * dust_transmission(setup, pose, shape=(ph, pw), centre_px=centre, device=r.device)
     spec = torch.fft.fft2(r * taper) * _pupil((ph, pw), setup, r.device)
+    if setup.aberrations.any:
+        fy = torch.fft.fftfreq(ph, d=setup.pixel_um, dtype=torch.float64,
+                               device=r.device).reshape(-1, 1)
+        fx = torch.fft.fftfreq(pw, d=setup.pixel_um, dtype=torch.float64,
+                               device=r.device).reshape(1, -1)
+        wpup = pupil_phase(fx, fy, setup.aberrations, setup.na, setup.wavelength_um)
+        spec = spec * torch.polar(torch.ones_like(wpup), wpup).to(spec.dtype)
     if defocus and pose.z_um != 0:
         spec = spec * transfer_function((ph, pw), setup.pixel_um, setup.wavelength_um,
                                         -pose.z_um, device=r.device)
     field = torch.fft.ifft2(spec)
     return field[top:top + h, left:left + w].contiguous()
+
+
+def dust_transmission(setup: SetUp, pose: Pose, *, shape: tuple[int, int],
+                      centre_px: tuple[float, float], device: Any = None) -> torch.Tensor:
+    """The amplitude transmission (H, W) of the dust and defects on the target, float32 in [0, 1].
+
+    Particles lie on the target, so they move with it: the pattern plane is cut into cells of
+    ``Dust.cell_um``, and each cell draws its particles (a Poisson count, uniform positions,
+    diameters and opacities) from a generator seeded by (``Dust.seed``, cell indices). The same
+    set-up therefore shows the same particles at the same pattern coordinates in every frame.
+    Each particle is a disc with a soft edge (one pixel wide) that multiplies the reflectance by
+    ``1 - opacity``.
+
+    Args:
+        shape: the grid (H, W), at ``setup.pixel_um``.
+        centre_px: (row, col) of the grid point at the pose's (X, Y).
+    """
+    dust = setup.dust
+    h, w = shape
+    px_um = setup.pixel_um
+    ca, sa = math.cos(pose.alpha_rad), math.sin(pose.alpha_rad)
+    crow, ccol = centre_px
+    corners = np.array([[-ccol, -crow], [w - ccol, -crow], [-ccol, h - crow],
+                        [w - ccol, h - crow]], dtype=np.float64) * px_um
+    pxs = ca * corners[:, 0] + sa * corners[:, 1] + pose.x_um
+    pys = -sa * corners[:, 0] + ca * corners[:, 1] + pose.y_um
+    cell = dust.cell_um
+    lam = dust.density_per_mm2 * (cell / 1000.0) ** 2
+    out = torch.ones(h, w, dtype=torch.float32, device=device)
+    lo_d, hi_d = dust.diameter_um
+    for ci in range(math.floor(pxs.min() / cell) - 1, math.ceil(pxs.max() / cell) + 1):
+        for cj in range(math.floor(pys.min() / cell) - 1, math.ceil(pys.max() / cell) + 1):
+            rng = np.random.default_rng([dust.seed, ci + 2 ** 31, cj + 2 ** 31])
+            for _ in range(rng.poisson(lam)):
+                qx, qy = (ci + rng.random()) * cell, (cj + rng.random()) * cell
+                radius = 0.5 * (lo_d + (hi_d - lo_d) * rng.random())
+                opacity = dust.opacity[0] + (dust.opacity[1] - dust.opacity[0]) * rng.random()
+                dx, dy = qx - pose.x_um, qy - pose.y_um
+                col = ccol + (ca * dx - sa * dy) / px_um
+                row = crow + (sa * dx + ca * dy) / px_um
+                reach = radius / px_um + 2
+                r_lo, r_hi = max(0, math.floor(row - reach)), min(h, math.ceil(row + reach) + 1)
+                c_lo, c_hi = max(0, math.floor(col - reach)), min(w, math.ceil(col + reach) + 1)
+                if r_lo >= r_hi or c_lo >= c_hi:
+                    continue
+                yy = torch.arange(r_lo, r_hi, dtype=torch.float32, device=device)[:, None]
+                xx = torch.arange(c_lo, c_hi, dtype=torch.float32, device=device)[None, :]
+                dist = torch.sqrt((yy - row) ** 2 + (xx - col) ** 2) * px_um
+                cover = (radius / px_um - dist / px_um + 0.5).clamp(0, 1)
+                out[r_lo:r_hi, c_lo:c_hi] *= 1 - opacity * cover
+    return out
 
 
 def infocus_field(setup: SetUp, pose: Pose, *, window: Window | None = None,
@@ -163,8 +224,16 @@ def _reference_wave(setup: SetUp, window: Window, device: Any) -> torch.Tensor:
     fx, fy = setup.carrier_cpp
     v = torch.arange(r0, r0 + h, dtype=torch.float64, device=device).reshape(-1, 1)
     u = torch.arange(c0, c0 + w, dtype=torch.float64, device=device).reshape(1, -1)
-    # R = r exp(-i 2 pi f.x): R* O puts the object wave at +carrier in the spectrum.
+    # R = r exp(-i 2 pi f.x - i psi): R* O puts the object wave at +carrier in the spectrum,
+    # times exp(+i psi), psi = pi c r^2 / lambda about the full frame's centre pixel (the
+    # set-up's curvature, removed again by demodulate).
     phase = -2 * math.pi * (fx * u + fy * v)
+    if setup.curvature_per_um:
+        full_h, full_w = setup.shape
+        phase = phase - curvature_phase((h, w), setup.pixel_um, setup.wavelength_um,
+                                        setup.curvature_per_um,
+                                        centre_px=(full_h // 2 - r0, full_w // 2 - c0),
+                                        device=device)
     return torch.polar(torch.full_like(phase, math.sqrt(setup.reference_dn)),
                        phase).to(torch.complex64)
 

@@ -1,0 +1,312 @@
+"""`calibrate_setup`: a set-up measured from real frames of a known megarena.
+
+For each frame:
+
+1. **carrier**: :func:`holopose.optics.detect_carrier` (near the base set-up's carrier, lattice
+   lobes of the zero order passed over; on the background frame when one is given);
+2. **curvature and tilt**: the side band is demodulated without any compensation and low-passed
+   far below the pattern's frequencies, which leaves the background wave. Its unwrapped phase
+   is fitted (amplitude-weighted least squares) by a piston, a ramp and a paraboloid: the
+   paraboloid is the curvature c (a numerical parametric lens), the ramp a correction of the
+   carrier. In one frame the ramp is the carrier plus the target's tilt: the calibrated carrier
+   absorbs that frame's tilt, and later tilts are measured from it (a background frame on a
+   mirror normal to the axis separates the two);
+3. **Z and pixel**: the lattice lobes of the raw frame (:class:`holopose.pattern.lobes.LobeMeter`,
+   with the new carrier and curvature) give the Talbot-phase Z and the two lattice vectors; the
+   known period over their mean length is the object-space pixel;
+4. **check**: :func:`holopose.pose.measure_pose` decodes the frame with the calibrated set-up.
+
+Over several frames the medians are kept and their spread reported. What else the frames show
+(the side band's radius, the envelope, the reference level) is reported, not fitted into the
+set-up.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+
+from holopose.optics._checks import as_real_image
+from holopose.optics.offaxis import detect_carrier, demodulate
+from holopose.optics.phase import unwrap_phase
+from holopose.optics.setup import SetUp, PatternSpec
+from holopose.pattern.lobes import LobeMeter
+
+__all__ = ["calibrate_setup", "CalibrationReport", "CalibrationError", "FrameCalibration"]
+
+#: The background wave is low-passed to this share of the lattice frequency.
+_LOWPASS_SHARE = 0.3
+#: Grid of the curvature fit (the side band is demodulated onto it), px.
+_FIT_GRID = 256
+
+
+class CalibrationError(ValueError):
+    """The frames do not allow a calibration; the message says why."""
+
+
+@dataclass(frozen=True)
+class FrameCalibration:
+    """What one frame gave.
+
+    Attributes:
+        carrier_cpp: carrier (fx, fy) after the ramp correction, cycles/px.
+        curvature_per_um: the fitted curvature c, 1/um.
+        residual_phase_rad: RMS of the background phase left after the fit, rad.
+        pixel_um: known period / mean lattice period, um; ``pixel_axes_um`` per lattice vector.
+        z_um, sigma_z_um: Talbot-phase Z and its 1-sigma with the calibrated set-up, um.
+        decoded, x_um, y_um, alpha_rad, reason: the check by decoding.
+        sideband_radius_cpp: radius of the side band seen above the noise, cycles/px.
+        envelope_ratio: max / min of the heavily smoothed frame over its central 80 %.
+        mean_dn: the frame's mean level, DN.
+    """
+
+    carrier_cpp: tuple[float, float]
+    curvature_per_um: float
+    residual_phase_rad: float
+    pixel_um: float
+    pixel_axes_um: tuple[float, float]
+    z_um: float
+    sigma_z_um: float
+    decoded: bool
+    x_um: float
+    y_um: float
+    alpha_rad: float
+    reason: str
+    sideband_radius_cpp: float
+    envelope_ratio: float
+    mean_dn: float
+
+
+@dataclass(frozen=True)
+class CalibrationReport:
+    """The calibrated set-up and how it was found.
+
+    Attributes:
+        setup: the calibrated set-up (the base's other fields unchanged).
+        frames: one :class:`FrameCalibration` per frame.
+        carrier_source: where the carrier was found ("set-up", "search", "background").
+        warnings: what the user should know (spreads between frames, frames not decoded).
+        figures: data for the report's figures (spectrum, refocused amplitude, residual phase)
+            of the first frame; not part of :meth:`to_dict`.
+    """
+
+    setup: SetUp
+    frames: tuple[FrameCalibration, ...]
+    carrier_source: str
+    warnings: tuple[str, ...]
+    figures: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
+
+    @property
+    def decoded(self) -> bool:
+        """Every frame decoded with the calibrated set-up."""
+        return all(f.decoded for f in self.frames)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON record: ``carrier_cpp``, ``pixel_um``, ``curvature_per_um``, ``z_um`` (one
+        per frame), ``decoded``, ``warnings``, ``frames`` and the ``setup``."""
+        s = self.setup
+        return {"carrier_cpp": list(s.carrier_cpp), "pixel_um": s.pixel_um,
+                "curvature_per_um": s.curvature_per_um,
+                "z_um": [f.z_um for f in self.frames], "decoded": self.decoded,
+                "carrier_source": self.carrier_source, "warnings": list(self.warnings),
+                "frames": [asdict(f) for f in self.frames], "setup": s.to_dict()}
+
+
+def _background_fit(values: torch.Tensor, pixel_um: float, lattice_cpum: float
+                    ) -> tuple[np.ndarray, float, np.ndarray, np.ndarray]:
+    """Fit piston + ramp + paraboloid to the low-passed field's phase.
+
+    Returns (coefficients (piston, a_u, a_v, q) in rad, rad/px, rad/px^2 of the grid),
+    residual RMS rad, the low-passed amplitude and the residual phase map.
+    """
+    h, w = values.shape
+    fy = torch.fft.fftfreq(h, d=pixel_um).reshape(-1, 1)
+    fx = torch.fft.fftfreq(w, d=pixel_um).reshape(1, -1)
+    cut = _LOWPASS_SHARE * lattice_cpum
+    gauss = torch.exp(-0.5 * (fx ** 2 + fy ** 2) / (cut / 2) ** 2)
+    smooth = torch.fft.ifft2(torch.fft.fft2(values.to(torch.complex128)) * gauss)
+    amp = smooth.abs()
+    # The outer rim is where the periodic low-pass wraps: leave it out of the fit.
+    m = max(4, h // 16)
+    inner = torch.zeros(h, w, dtype=torch.bool)
+    inner[m:h - m, m:w - m] = True
+    phase = unwrap_phase(smooth.angle()).double()
+    v, u = torch.meshgrid(torch.arange(h, dtype=torch.float64) - h // 2,
+                          torch.arange(w, dtype=torch.float64) - w // 2, indexing="ij")
+    design = torch.stack([torch.ones_like(u), u, v, u ** 2 + v ** 2], -1)[inner]
+    wts = (amp ** 2)[inner]
+    sw = wts.sqrt().unsqueeze(1)
+    sol = torch.linalg.lstsq(design * sw, phase[inner].unsqueeze(1) * sw).solution.flatten()
+    fit = (torch.stack([torch.ones_like(u), u, v, u ** 2 + v ** 2], -1) @ sol)
+    resid = torch.remainder(phase - fit + math.pi, 2 * math.pi) - math.pi
+    rms = float(torch.sqrt((resid[inner] ** 2 * wts).sum() / wts.sum()))
+    resid = torch.where(inner, resid, torch.full_like(resid, math.nan))
+    return sol.numpy(), rms, amp.numpy(), resid.numpy()
+
+
+def _sideband_radius(frame: torch.Tensor, carrier: tuple[float, float], step: float = 0.004
+                     ) -> float:
+    """Radius around the carrier where the side band's median power (in rings of ``step``
+    cycles/px) falls to twice the noise floor beyond it: the passband NA / lambda seen."""
+    h, w = frame.shape
+    spec = torch.fft.fft2((frame - frame.mean()) * torch.hann_window(h, periodic=False)[:, None]
+                          * torch.hann_window(w, periodic=False)[None, :]).abs() ** 2
+    fy = torch.fft.fftfreq(h).reshape(-1, 1)
+    fx = torch.fft.fftfreq(w).reshape(1, -1)
+    rho = torch.sqrt((fx - carrier[0]) ** 2 + (fy - carrier[1]) ** 2)
+    # Only the half of the disc facing away from DC: the zero order does not reach it.
+    away = ((fx - carrier[0]) * carrier[0] + (fy - carrier[1]) * carrier[1]) > 0
+    top = min(0.5 - max(abs(c) for c in carrier), 0.4)
+    keep = away & (rho < top + step)
+    rho, spec = rho[keep].numpy(), spec[keep].numpy()
+    edges = np.arange(0.02, top, step)
+    ring = np.digitize(rho, edges) - 1
+    rings = [float(np.median(spec[ring == k])) if np.any(ring == k) else 0.0
+             for k in range(len(edges))]
+    floor = float(np.median(rings[-3:]))
+    inside = [r for r, p in zip(edges, rings) if p > 2 * floor]
+    return float(inside[-1] + step) if inside else math.nan
+
+
+def _envelope_ratio(frame: torch.Tensor, period_px: float) -> float:
+    """max / min of the frame heavily smoothed (Gaussian of 2 periods) over its central 80 %:
+    the illumination envelope (the field's amplitude follows it)."""
+    from scipy.ndimage import gaussian_filter
+    smooth = gaussian_filter(frame.double().numpy(), 2 * period_px, mode="nearest")
+    h, w = smooth.shape
+    r0, c0 = int(0.1 * h), int(0.1 * w)
+    core = smooth[r0:h - r0, c0:w - c0]
+    return float(core.max() / max(core.min(), 1e-12))
+
+
+def _calibrate_frame(img: torch.Tensor, base: SetUp, background: Any,
+                     z_range_um: tuple[float, float] | None
+                     ) -> tuple[FrameCalibration, SetUp, str, dict[str, Any]]:
+    from holopose.focus.estimate import talbot_prior_um
+    from holopose.pose.measure import measure_pose
+    h, w = img.shape
+    peak = detect_carrier(img, base, background=background)
+    flat = base.replace(carrier_cpp=peak.cpp, curvature_per_um=0.0)
+    grid = min(_FIT_GRID, h, w)
+    need = math.ceil(2 * flat.passband_radius_cpp * 1.1 * max(h, w))
+    grid = max(grid, need)
+    crop = (grid * h // max(h, w), grid * w // max(h, w))
+    raw = demodulate(img, flat, carrier_cpp=peak.cpp, crop=crop, compensate_optics=False)
+    lattice_cpum = 1.0 / base.pattern.period_um
+    coef, rms, amp, resid = _background_fit(raw.values, raw.pixel_um, lattice_cpum)
+    scale = h / crop[0]
+    # Ramp (rad per fit-grid px) -> carrier correction in cycles per frame px.
+    carrier = (peak.fx + coef[1] / (2 * math.pi * scale), peak.fy + coef[2] / (2 * math.pi * scale))
+    # Paraboloid q (rad / grid px^2) = pi c pixel_grid^2 / lambda.
+    curvature = float(coef[3] * base.wavelength_um / (math.pi * raw.pixel_um ** 2))
+    setup = base.replace(carrier_cpp=carrier, curvature_per_um=curvature, shape=(h, w))
+    meter = LobeMeter(setup, (h, w))
+    prior = talbot_prior_um(img, setup, z_range_um)
+    lm = meter.measure(img, z_prior_um=prior)
+    if not lm.found:
+        corner = math.hypot(h / 2, w / 2) * base.pixel_um
+        fringes = abs(curvature) * corner ** 2 / (2 * base.wavelength_um)
+        raise CalibrationError(
+            f"no lattice of the {base.pattern.period_um:g} um pattern in this frame ({lm.reason})"
+            f": is it a megarena of that period, within the Talbot range? Measured before "
+            f"that: carrier ({carrier[0]:+.5f}, {carrier[1]:+.5f}) cycles/px, curvature "
+            f"{curvature:.3g} /um (about {fringes:.1f} fringes from the centre to a corner)")
+    periods = tuple(1.0 / math.hypot(*g) for g in lm.g)
+    axes_um = tuple(base.pattern.period_um / p for p in periods)
+    pixel = float(np.mean(axes_um))
+    setup = setup.replace(pixel_um=pixel)
+    check = measure_pose(img, setup, z_range_um=z_range_um)
+    frame = FrameCalibration(
+        carrier_cpp=carrier, curvature_per_um=curvature, residual_phase_rad=rms,
+        pixel_um=pixel, pixel_axes_um=axes_um, z_um=float(check.z_um),
+        sigma_z_um=float(check.sigma_z_um), decoded=check.decoded, x_um=check.x_um,
+        y_um=check.y_um, alpha_rad=check.alpha_rad, reason=check.reason,
+        sideband_radius_cpp=_sideband_radius(img, carrier),
+        envelope_ratio=_envelope_ratio(img, base.pattern.period_um / pixel),
+        mean_dn=float(img.mean()))
+    figures = {"lobe_freqs_cpp": lm.details.get("freq_cpp"), "carrier_cpp": carrier,
+               "residual_phase": resid, "z_um": float(check.z_um)}
+    return frame, setup, peak.source, figures
+
+
+def calibrate_setup(frames: Any, *, period_um: float, code_bits: int, base: SetUp | None = None,
+                    background: Any = None, z_range_um: tuple[float, float] | None = None
+                    ) -> tuple[SetUp, CalibrationReport]:
+    """Measure a set-up from one or more real frames of a known megarena pattern.
+
+    Args:
+        frames: one frame (H, W) or several ((N, H, W) or a sequence), raw DN, all of one shape.
+        period_um: the pattern's period, um (9 for the reference target).
+        code_bits: its code depth (12 for the reference target).
+        base: the set-up to start from (wavelength, NA, camera, and a first guess of the
+            carrier); default the reference set-up. Its other fields are kept.
+        background: a frame without the specimen (flat mirror), the preferred source of the
+            carrier.
+        z_range_um: where the target may be, when beyond the Talbot range (as
+            :func:`holopose.pose.measure_pose`).
+
+    Returns:
+        (setup, report): the calibrated set-up and a :class:`CalibrationReport`.
+
+    Raises:
+        CalibrationError: no frames, frames of different shapes, no carrier, no lattice of that
+            period, or no frame decoded with the calibrated set-up (the report's reasons).
+    """
+    base = base or SetUp.default()
+    if not isinstance(base, SetUp):
+        raise TypeError(f"base must be a holopose.SetUp, got {type(base).__name__}")
+    base = base.replace(pattern=PatternSpec(**{**asdict(base.pattern), "period_um": period_um,
+                                               "code_bits": code_bits}))
+    if isinstance(frames, (list, tuple)):
+        imgs = [as_real_image(f, name=f"frame {i}") for i, f in enumerate(frames)]
+    else:
+        stack = as_real_image(frames, batch=True)
+        imgs = [stack] if stack.ndim == 2 else list(stack)
+    if not imgs:
+        raise CalibrationError("no frames given: calibrate needs at least one")
+    shapes = {tuple(i.shape) for i in imgs}
+    if len(shapes) > 1:
+        raise CalibrationError(f"the frames must have one shape, got {sorted(shapes)}")
+    base = base.replace(shape=tuple(imgs[0].shape))
+    results, figures, sources = [], {}, []
+    for i, img in enumerate(imgs):
+        try:
+            frame, _, source, figs = _calibrate_frame(img, base, background, z_range_um)
+        except CalibrationError as exc:
+            raise CalibrationError(f"frame {i}: {exc}") from None
+        results.append(frame)
+        sources.append(source)
+        if i == 0:
+            figures = figs
+    carriers = np.array([f.carrier_cpp for f in results])
+    setup = base.replace(
+        carrier_cpp=tuple(float(c) for c in np.median(carriers, 0)),
+        curvature_per_um=float(np.median([f.curvature_per_um for f in results])),
+        pixel_um=float(np.median([f.pixel_um for f in results])))
+    warnings = []
+    if not any(f.decoded for f in results):
+        raise CalibrationError("no frame decodes with the calibrated set-up: "
+                               + "; ".join(f"frame {i}: {f.reason}"
+                                           for i, f in enumerate(results)))
+    for i, f in enumerate(results):
+        if not f.decoded:
+            warnings.append(f"frame {i} did not decode: {f.reason}")
+    if len(results) > 1:
+        spread = float(np.ptp([f.pixel_um for f in results]))
+        if spread > 2e-4 * setup.pixel_um:
+            warnings.append(f"the pixel differs by {spread * 1e3:.2f} nm between frames (more "
+                            f"than 2e-4 of it): the magnification may change with Z")
+    pix_axes = results[0].pixel_axes_um
+    if abs(pix_axes[0] - pix_axes[1]) > 1e-3 * setup.pixel_um:
+        warnings.append(f"the two lattice axes give pixels of {pix_axes[0]:.5f} and "
+                        f"{pix_axes[1]:.5f} um: the target is tilted or the pixels are not "
+                        f"square; the mean is kept")
+    radius = float(np.median([f.sideband_radius_cpp for f in results]))
+    if radius > 1.3 * setup.passband_radius_cpp or radius < 0.6 * setup.passband_radius_cpp:
+        warnings.append(f"the side band's radius ({radius:.3f} cycles/px) is far from the "
+                        f"set-up's NA / lambda ({setup.passband_radius_cpp:.3f}): check the NA")
+    report = CalibrationReport(setup, tuple(results), sources[0], tuple(warnings), figures)
+    return setup, report
