@@ -345,9 +345,7 @@ def demodulate(hologram: Any, setup: SetUp, *, carrier_cpp: tuple[float, float] 
         bg_values = _sideband(bg, (fxc, fyc), radius, out_shape, filter_edge, fill)
         values = values * torch.exp(-1j * bg_values.angle())
     elif compensate_optics and setup.curvature_per_um:
-        crow, ccol = curvature_centre(setup, (h, w), origin_px)
-        oh, ow = values.shape[-2:]
-        centre = ((crow - h // 2) * oh / h + oh // 2, (ccol - w // 2) * ow / w + ow // 2)
+        centre = curvature_centre(setup, (h, w), origin_px, tuple(values.shape[-2:]))
         values = remove_curvature(values, pixel_um, setup, centre_px=centre)
     if reference_phase is not None:
         ref = torch.as_tensor(reference_phase, dtype=torch.float32)
@@ -458,8 +456,7 @@ class FocusedSideband:
         # as demodulate does: the curvature on the cropped grid, the pupil phase on the block.
         self.unbend = self.pupil = None
         if setup.curvature_per_um:
-            crow, ccol = curvature_centre(setup, (h, w), origin_px)
-            centre = ((crow - h // 2) * oh / h + oh // 2, (ccol - w // 2) * ow / w + ow // 2)
+            centre = curvature_centre(setup, (h, w), origin_px, (oh, ow))
             bend = curvature_phase((oh, ow), self.pixel_um, lam, setup.curvature_per_um,
                                    centre_px=centre)
             self.unbend = torch.polar(torch.ones_like(bend), -bend).to(torch.complex64)

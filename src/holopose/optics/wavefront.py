@@ -62,14 +62,20 @@ def _grid_frequencies(shape: tuple[int, int], pixel_um: float, device: Any
 
 
 def curvature_centre(setup: SetUp, shape: tuple[int, int],
-                     origin_px: tuple[int, int] | None = None) -> tuple[float, float]:
+                     origin_px: tuple[int, int] | None = None,
+                     out_shape: tuple[int, int] | None = None) -> tuple[float, float]:
     """(row, col) of the set-up's curvature centre (its full frame's centre pixel) in a frame
     of ``shape`` whose top-left pixel is ``origin_px`` of the full frame (default: a frame
-    centred on the full frame)."""
+    centred on the full frame); with ``out_shape``, on the reduced grid of a spectrum crop
+    (whose pixel out_h // 2 is the frame's pixel h // 2)."""
     full_h, full_w = setup.shape
     h, w = shape
     r0, c0 = origin_px if origin_px is not None else ((full_h - h) // 2, (full_w - w) // 2)
-    return (full_h // 2 - r0, full_w // 2 - c0)
+    crow, ccol = full_h // 2 - r0, full_w // 2 - c0
+    if out_shape is None:
+        return (crow, ccol)
+    oh, ow = out_shape
+    return ((crow - h // 2) * oh / h + oh // 2, (ccol - w // 2) * ow / w + ow // 2)
 
 
 def remove_curvature(values: torch.Tensor, pixel_um: float, setup: SetUp, *,
