@@ -3,10 +3,24 @@ summaries."""
 from __future__ import annotations
 
 import csv
+import time
 from pathlib import Path
 from typing import IO
 
 import numpy as np
+
+
+def interleaved(calls: dict, repeats: int, warmup: int) -> dict[str, list[float]]:
+    """Seconds of each call, ``repeats`` times: round k calls every entry once, in order, so
+    that a shared machine's load weighs on all of them alike."""
+    times: dict[str, list[float]] = {name: [] for name in calls}
+    for k in range(warmup + repeats):
+        for name, call in calls.items():
+            t0 = time.perf_counter()
+            call()
+            if k >= warmup:
+                times[name].append(time.perf_counter() - t0)
+    return times
 
 
 def open_log(path: Path, fields: list[str], comment: str) -> tuple[IO[str], csv.DictWriter, int]:

@@ -30,22 +30,11 @@ import statistics
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import torch
 
-
-def _interleaved(calls: dict, repeats: int, warmup: int) -> dict[str, list[float]]:
-    """Seconds of each call, ``repeats`` times: round k calls every entry once, in order."""
-    times: dict[str, list[float]] = {name: [] for name in calls}
-    for k in range(warmup + repeats):
-        for name, call in calls.items():
-            t0 = time.perf_counter()
-            call()
-            if k >= warmup:
-                times[name].append(time.perf_counter() - t0)
-    return times
+from _records import interleaved
 
 
 def _table(times: dict[str, list[float]], title: str, columns: str, cells) -> None:
@@ -107,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.against:
         forwards[f"at {args.against}"] = _network_at(args.against, args.arch, net).eval()
     with torch.inference_mode():
-        lat = _interleaved({name: (lambda f=fwd: f(one)) for name, fwd in forwards.items()},
+        lat = interleaved({name: (lambda f=fwd: f(one)) for name, fwd in forwards.items()},
                            args.calls, warmup=20)
     _table(lat, f"{args.arch}, batch 1, {torch.get_num_threads()} threads, {args.calls} calls "
                 f"each (median):", "forward | batch-1 latency (ms)", lambda med: f"{1e3 * med:.2f}")
@@ -132,7 +121,7 @@ def main(argv: list[str] | None = None) -> int:
         loss.backward()
         opt.step()
 
-    times = _interleaved({name: (lambda v=v: step(*v)) for name, v in variants.items()},
+    times = interleaved({name: (lambda v=v: step(*v)) for name, v in variants.items()},
                          args.steps, warmup=args.warmup)
     _table(times, f"{args.arch}, batch {args.batch}, {torch.get_num_threads()} threads, "
                   f"{args.steps} steps each (median):", "variant | step (ms) | crops/s",

@@ -2,6 +2,7 @@
 pattern, and the set-up calibration end to end (issue: real frames)."""
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -147,6 +148,10 @@ def test_calibrate_recovers_an_instrument_that_is_not_the_default():
     assert rep.decoded and len(rep.frames) == 2
     assert abs(rep.frames[0].z_um - 80.0) < 0.5 and abs(rep.frames[1].z_um - 60.0) < 0.5
     assert abs(rep.frames[0].x_um - 55_000.0) < 0.02 and abs(rep.frames[0].y_um - 61_000.0) < 0.02
+    # the uniform simulated dots are the base's dot model: the two checks of it stay quiet
+    assert not any("dot model" in w for w in rep.warnings)
+    assert rep.frames[0].lobe_ratio == pytest.approx(rep.frames[0].lobe_ratio_model, rel=0.05)
+    assert abs(rep.frames[0].z_classical_um - rep.frames[0].z_um) < 0.3
     # with the default set-up this frame does not decode at the right place
     wrong = hp.measure_pose(frames[0], SETUP.replace(shape=(768, 768)))
     assert not wrong.decoded or abs(wrong.x_um - 55_000.0) > 0.1
@@ -186,3 +191,173 @@ def test_calibrate_refuses_a_real_hologram_without_a_megarena():
     res = CliRunner().invoke(cli, ["calibrate", str(KOALA), "--out", "/nonexistent/x.toml",
                                    "--json"])
     assert res.exit_code == 1 and "no lattice" in json.loads(res.output)["error"]
+
+
+def _pair_product(refl: torch.Tensor, pixel_um: float, f_cpum: tuple[float, float]) -> complex:
+    """A(f) A(-f) of a field's windowed DFT at f (cycles/um): the structure factor cancels."""
+    h, w = refl.shape
+    y = (torch.arange(h, dtype=torch.float64) - h // 2) * pixel_um
+    x = (torch.arange(w, dtype=torch.float64) - w // 2) * pixel_um
+    win = (torch.cos(math.pi * y / (h * pixel_um))[:, None] ** 2
+           * torch.cos(math.pi * x / (w * pixel_um))[None, :] ** 2)
+    r = (refl.to(torch.complex128) - refl.mean()) * win
+
+    def dft(fx: float, fy: float) -> complex:
+        return complex((r * torch.exp(-2j * math.pi * (fy * y[:, None] + fx * x[None, :]))).sum())
+    return dft(*f_cpum) * dft(-f_cpum[0], -f_cpum[1])
+
+
+def test_dot_spectrum_is_the_lattice_lobes_of_the_rendered_relief_dots():
+    """Physical identity: a pair of opposite lobes of the rendered reflectance is the dot's
+    spectrum squared times |structure factor|^2 (the same for every fine order), so ratios of
+    pair products across orders are ratios of dot_spectrum^2 -- with a rim of another phase
+    they are complex, which is what biased the Talbot Z."""
+    from holopose.pattern.render import dot_spectrum, render_reflectance
+    spec = with_effects(SETUP, "dots").pattern
+    px = 0.25
+    refl = render_reflectance(spec, hp.Pose(x_um=20_000.0, y_um=20_000.0, alpha_rad=0.0),
+                              shape=(576, 576), pixel_um=px, wavelength_um=SETUP.wavelength_um)
+    f0 = 1 / spec.period_um
+    got = _pair_product(refl, px, (f0, f0)) / _pair_product(refl, px, (f0, 0.0))
+    want = (dot_spectrum(spec, SETUP.wavelength_um, np.array(f0), np.array(f0))
+            / dot_spectrum(spec, SETUP.wavelength_um, np.array(f0), np.array(0.0))) ** 2
+    assert abs(got / complex(want) - 1) < 0.02
+    assert abs(np.angle(complex(want))) > 0.05   # the rim makes it complex (the test can fail)
+
+
+@pytest.mark.parametrize("use_model", [True, False])
+def test_talbot_and_classical_z_with_the_real_dots_need_the_dot_model(use_model):
+    """With the real dots' look (dots effect: a core and a rim of different phase) both Z
+    methods land on the label when the set-up holds the dot model, and are microns off when the
+    measurement assumes uniform dots: the mechanism of the real frame's disagreement."""
+    from holopose.focus.search import autofocus
+    from holopose.pattern.lobes import LobeMeter
+    sim = with_effects(SETUP.replace(shape=(512, 512)), "dots")
+    meas = sim if use_model else sim.replace(pattern=SETUP.pattern)
+    pose = hp.Pose(x_um=15_000.0, y_um=22_000.0, z_um=-35.0, alpha_rad=0.7)
+    holo = hp.simulate_hologram(sim, pose, seed=3)
+    lob = LobeMeter(meas).measure(holo)
+    assert lob.found, lob.reason
+    cla = autofocus(holo, meas, z_range_um=(-45.0, -25.0))
+    if use_model:
+        assert abs(lob.z_um - pose.z_um) < 0.25
+        assert abs(cla.z_um - pose.z_um) < 0.5
+    else:
+        assert abs(lob.z_um - pose.z_um) > 2.0
+        assert abs(cla.z_um - pose.z_um) > 3.0
+
+
+def test_calibrate_says_when_the_dots_are_not_the_dot_model():
+    """Relief dots with a rim, calibrated with the uniform-dot model: the Talbot and classical
+    Z part and the diagonal / axial lobe ratio is not the model's; both are reported."""
+    sim = with_effects(SETUP.replace(shape=(640, 640)), "dots")
+    holo = hp.simulate_hologram(sim, hp.Pose(x_um=12_000.0, y_um=15_000.0, z_um=40.0,
+                                             alpha_rad=0.4), seed=2)
+    _, rep = calibrate_setup(holo, period_um=9.0, code_bits=12,
+                             base=sim.replace(pattern=SETUP.pattern))
+    f = rep.frames[0]
+    assert abs(f.z_classical_um - f.z_um) > 1.0
+    assert abs(f.lobe_ratio / f.lobe_ratio_model - 1) > 0.15
+    assert sum("dot model" in w for w in rep.warnings) == 2
+    _, good = calibrate_setup(holo, period_um=9.0, code_bits=12, base=sim)
+    assert not any("dot model" in w for w in good.warnings)
+    assert abs(good.frames[0].z_um - 40.0) < 0.25 and abs(good.frames[0].z_classical_um - 40.0) < 0.5
+
+
+def test_twin_of_a_frame_finds_its_pose_and_the_dots_it_does_not_model(tmp_path):
+    """The twin is simulated at the measured pose (tilt included); a frame of the set-up's own
+    dots has lobe ratios of 1, one with the real dots' look does not (the diagonals, the code
+    lobes), which is what the comparison is for. The command writes its figure and JSON."""
+    from holopose.twin import compare_with_twin
+    s = SETUP.replace(shape=(640, 640))
+    pose = hp.Pose(x_um=20_000.0, y_um=21_000.0, z_um=30.0, alpha_rad=0.5, beta_rad=0.002,
+                   gamma_rad=-0.001)
+    same = compare_with_twin(hp.simulate_hologram(s, pose, seed=4), s)
+    assert abs(same.pose.beta_rad - 0.002) < 5e-5 and abs(same.pose.gamma_rad + 0.001) < 5e-5
+    assert abs(same.pose.z_um - 30.0) < 0.25
+    assert np.all(np.abs(same.lobe_ratio - 1) < 0.03)
+    assert abs(same.levels["real"]["std"] / same.levels["twin"]["std"] - 1) < 0.02
+    real = hp.simulate_hologram(with_effects(s, "dots"), pose, seed=4)
+    other = compare_with_twin(real, s)
+    diag = other.lobe_orders.index((1.0, 1.0))
+    assert abs(other.lobe_ratio[diag] - 1) > 0.08
+    import tifffile
+    f = tmp_path / "real.tif"
+    tifffile.imwrite(f, real)
+    res = CliRunner().invoke(cli, ["twin", str(f), "--out", str(tmp_path / "twin.png"), "--json"])
+    assert res.exit_code == 0, res.output
+    rec = json.loads(res.output.strip().splitlines()[-1])
+    assert (tmp_path / "twin.png").exists() and len(rec["lobes"]) == len(other.lobe_orders)
+
+
+def test_tracker_follows_a_stream_with_every_real_frame_effect():
+    """Dots with rims, envelope, dust, aberrations, curvature and the real tilt, known to the
+    set-up as after a calibration: the tracker decodes every frame, as the plain path does,
+    with Z on the label within 0.5 um and X, Y within 20 nm."""
+    from holopose.demo import lissajous_poses
+    from holopose.track import Tracker
+    s = with_effects(SETUP.replace(shape=(768, 768)), "all")
+    poses = [dataclasses.replace(p, beta_rad=0.0022, gamma_rad=-0.001)
+             for p in lissajous_poses(200)[:6]]
+    tracker = Tracker(s, reread_every=3)
+    out = [tracker.update(hp.simulate_hologram(s, p, seed=k)) for k, p in enumerate(poses)]
+    assert all(r.decoded for r in out), [r.reason for r in out]
+    assert {r.mode for r in out} >= {"track"}
+    assert max(abs(r.z_um - p.z_um) for r, p in zip(out, poses)) < 0.5
+    assert max(math.hypot(r.x_um - p.x_um, r.y_um - p.y_um) for r, p in zip(out, poses)) < 0.02
+
+
+def test_dot_model_corrections_vanish_for_uniform_dots():
+    """The default target's dots have one contrast: the Talbot pair phases are exactly zero and
+    the classical path's field is left as it is; the real dots' are not."""
+    from holopose.focus.dots import dot_phase_varies, flatten_dot_phase
+    from holopose.pattern.lobes import LobeMeter
+    s = SETUP.replace(shape=(512, 512))
+    assert all(abs(v) < 1e-12 for v in LobeMeter(s).dot_pair_phase.values())
+    field = hp.demodulate(hp.simulate_hologram(s, hp.Pose(x_um=9_000.0, y_um=9_000.0)), s)
+    assert flatten_dot_phase(field, s) is field and not dot_phase_varies(s.pattern, 0.675)
+    real = with_effects(s, "dots")
+    assert dot_phase_varies(real.pattern, real.wavelength_um)
+    assert max(abs(v) for v in LobeMeter(real).dot_pair_phase.values()) > 0.1
+    flat = flatten_dot_phase(field, real)
+    assert flat.shape == field.shape and flat is not field
+
+
+def test_measure_pose_checks_talbot_against_classical_and_says_which_it_keeps(tmp_path):
+    """check_z: with the set-up's own dot model the two Z agree (no note); with relief dots
+    measured as uniform ones they part by microns and the result says the Talbot Z is kept."""
+    sim = with_effects(SETUP.replace(shape=(768, 768)), "dots")
+    holo = hp.simulate_hologram(sim, hp.Pose(x_um=31_000.0, y_um=17_000.0, z_um=-20.0,
+                                             alpha_rad=1.2), seed=6)
+    good = hp.measure_pose(holo, sim, check_z=True)
+    assert good.decoded and good.z_note == ""
+    assert abs(good.z_check_um + 20.0) < 0.5 and abs(good.z_um + 20.0) < 0.25
+    wrong = hp.measure_pose(holo, sim.replace(pattern=SETUP.pattern), check_z=True)
+    assert abs(wrong.z_check_um - wrong.z_um) > 1.0 and "Talbot Z is kept" in wrong.z_note
+    assert math.isnan(hp.measure_pose(holo, sim).z_check_um)     # off by default
+    import tifffile
+    f = tmp_path / "h.tif"
+    tifffile.imwrite(f, holo)
+    res = CliRunner().invoke(cli, ["pose", str(f), "--check-z"])
+    assert res.exit_code == 0 and "classical Z near it" in res.output and "note:" in res.output
+
+
+def test_overlapping_windows_agree_with_the_calibrated_pixel():
+    """An instrument that is not the default (carrier, pixel 0.6150 um, curvature -6e-5 /um):
+    calibrated from the full frame, two overlapping 768 px windows of it measure absolute
+    positions that differ by their offset (in calibrated pixels) within 20 nm, and one Z."""
+    true = _other_instrument().replace(shape=(1024, 1024))
+    pose = hp.Pose(x_um=47_321.0, y_um=52_789.0, z_um=36.0, alpha_rad=2.4, beta_rad=0.0008,
+                   gamma_rad=-0.0011)
+    frame = hp.simulate_hologram(true, pose, seed=21)
+    setup, rep = calibrate_setup(frame, period_um=9.0, code_bits=12)
+    assert rep.decoded
+    dr, dc = 200, 120
+    a = hp.measure_pose(frame[:768, :768], setup, origin_px=(0, 0))
+    b = hp.measure_pose(frame[dr:dr + 768, dc:dc + 768], setup, origin_px=(dr, dc))
+    assert a.decoded and b.decoded, (a.reason, b.reason)
+    ca, sa = math.cos(a.alpha_rad), math.sin(a.alpha_rad)
+    xc, yc = dc * setup.pixel_um, dr * setup.pixel_um
+    assert abs((b.x_um - a.x_um) - (ca * xc + sa * yc)) < 0.02
+    assert abs((b.y_um - a.y_um) - (-sa * xc + ca * yc)) < 0.02
+    assert abs(b.z_um - a.z_um) < 0.3

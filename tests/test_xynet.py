@@ -156,3 +156,22 @@ def test_shipped_xynet_reads_raw_holograms(tmp_path, setup):
     bad = CliRunner().invoke(cli, ["decode", str(tmp_path / "h.tif"), "--learned", "xynet-1",
                                    "--z-um", "10"])
     assert bad.exit_code == 1 and "drop --z-um" in bad.output
+
+
+def test_xynet_says_when_the_frame_set_up_is_not_its_training_set_up():
+    """xynet-1 learned from holopose 0.1's set-up: given today's default it warns and names the
+    carrier; given its own, it does not."""
+    import warnings as _w
+
+    from holopose.optics.setup import SetUpMismatchWarning
+    from holopose.simulate.hologram import simulate_hologram
+    model = load_xy_model("xynet-1")
+    own = SetUp.legacy_v01()
+    holo = simulate_hologram(own, Pose(x_um=30_000.0, y_um=80_000.0, z_um=10.0),
+                             seed=1)[128:896, 128:896]
+    with pytest.warns(SetUpMismatchWarning, match="carrier_cpp"):
+        res = model.decode(holo, SetUp.default())
+    assert any(d.startswith("carrier_cpp") for d in res.details["setup_mismatch"])
+    with _w.catch_warnings():
+        _w.simplefilter("error", SetUpMismatchWarning)
+        assert model.decode(holo, own).details["setup_mismatch"] == ()

@@ -12,7 +12,7 @@ import numpy as np
 
 from holopose.optics.setup import atomic_write_bytes
 
-__all__ = ["calibration_figure"]
+__all__ = ["calibration_figure", "save_figure_png"]
 
 
 def calibration_figure(frame: Any, report: Any, path: str | os.PathLike[str]) -> Path:
@@ -61,9 +61,15 @@ def calibration_figure(frame: Any, report: Any, path: str | os.PathLike[str]) ->
         a.set_yticks([])
     fig.suptitle(f"carrier ({cx:+.5f}, {cy:+.5f}) cycles/px, pixel {setup.pixel_um:.5f} um, "
                  f"curvature {setup.curvature_per_um:.3g} /um, decoded: {report.decoded}")
+    return save_figure_png(fig, path, dpi=90)
+
+
+def save_figure_png(fig: Any, path: str | os.PathLike[str], *, dpi: int = 90) -> Path:
+    """Lay out a matplotlib figure, write it as PNG atomically and close it. Returns the path."""
+    import matplotlib.pyplot as plt
     fig.tight_layout()
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=90)
+    fig.savefig(buf, format="png", dpi=dpi)
     plt.close(fig)
     path = Path(path)
     atomic_write_bytes(path, buf.getvalue())

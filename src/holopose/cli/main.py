@@ -385,10 +385,12 @@ def decode(file: str, z_um: float | None, period_um: float | None, code_bits: in
         model = load_xy_model(learned)
         img = read_image(file, page=page)
         t0 = time.perf_counter()
-        res = model.decode(img)
+        res = model.decode(img, _load_setup(setup_path, img.shape))
         rec = res.to_dict()
+        mismatch = res.details.get("setup_mismatch", ())
         rec.pop("details", None)
-        rec.update(time_ms=(time.perf_counter() - t0) * 1e3, model=learned)
+        rec.update(time_ms=(time.perf_counter() - t0) * 1e3, model=learned,
+                   setup_mismatch=list(mismatch))
         text = (f"X = {res.x_um:.4f} um, Y = {res.y_um:.4f} um, alpha = {res.alpha_rad:.6f} rad "
                 f"({res.bits_read} bits, margin {res.margin:.1f}, {rec['time_ms']:.0f} ms, "
                 f"{learned})" if res.decoded else f"not decoded: {res.reason}")
@@ -577,9 +579,43 @@ def calibrate(frames: tuple[str, ...], period_um: float, code_bits: int,
     for i, f in enumerate(report.frames):
         state = (f"decoded X {f.x_um:.3f} um, Y {f.y_um:.3f} um, alpha {f.alpha_rad:.5f} rad"
                  if f.decoded else f"not decoded: {f.reason}")
-        lines.append(f"  frame {i}: Z {f.z_um:.2f} um (talbot), {state}; side band "
-                     f"{f.sideband_radius_cpp:.3f} cycles/px, envelope {f.envelope_ratio:.1f}x")
+        lines.append(f"  frame {i}: Z {f.z_um:.2f} um (talbot), {f.z_classical_um:.2f} um "
+                     f"(classical), {state}; side band {f.sideband_radius_cpp:.3f} cycles/px, "
+                     f"envelope {f.envelope_ratio:.1f}x; diagonal/axial lobes "
+                     f"{f.lobe_ratio:.3f} (dot model {f.lobe_ratio_model:.3f})")
     lines += [f"  warning: {w}" for w in report.warnings]
+    _emit(as_json, rec, "\n".join(lines))
+
+
+# ----------------------------------------------------------------------------- twin
+@cli.command()
+@click.argument("frame", type=click.Path(dir_okay=False))
+@click.option("--out", required=True, type=click.Path(dir_okay=False),
+              help="The comparison figure (PNG).")
+@click.option("--seed", type=int, default=0, show_default=True, help="The twin's noise seed.")
+@_setup_opt
+@_json_opt
+@_friendly
+def twin(frame: str, out: str, seed: int, setup_path: str | None, as_json: bool) -> None:
+    """Compare a real FRAME with its simulated twin at the pose measured on it: histograms,
+    radial spectra, lattice lobes order by order (what the set-up's dot model, envelope and
+    levels still miss)."""
+    from holopose.io import read_image
+    from holopose.twin import compare_with_twin, twin_figure
+    img = read_image(frame)
+    setup = _load_setup(setup_path, img.shape)
+    comp = compare_with_twin(img, setup, seed=seed)
+    path = twin_figure(img, comp, out)
+    rec = {**comp.to_dict(), "figure": str(path)}
+    worst = int(np.argmax(np.abs(np.log(comp.lobe_ratio))))
+    lv = comp.levels
+    lines = [f"twin at X {comp.pose.x_um:.3f} um, Y {comp.pose.y_um:.3f} um, Z "
+             f"{comp.pose.z_um:.2f} um -> {path}",
+             f"  levels: real mean {lv['real']['mean']:.1f} DN, std {lv['real']['std']:.1f}; "
+             f"twin mean {lv['twin']['mean']:.1f}, std {lv['twin']['std']:.1f}",
+             f"  lattice lobes real / twin: {np.min(comp.lobe_ratio):.3f} .. "
+             f"{np.max(comp.lobe_ratio):.3f} (furthest from 1 at order "
+             f"{comp.lobe_orders[worst]})"]
     _emit(as_json, rec, "\n".join(lines))
 
 
@@ -635,23 +671,29 @@ def export(model: str, onnx_path: str, batch: int, as_json: bool) -> None:
               help="talbot (lattice lobes), a Z model (tinygedanken-1), or classical.")
 @click.option("--z-range-um", "z_range", default=None, help="A:B, um (see measure_pose).")
 @click.option("--page", type=int, default=0, show_default=True)
+@click.option("--check-z", is_flag=True, help="Also run the classical autofocus near the Talbot "
+              "Z and say if the two differ by more than 1 um (about 1 s more).")
 @_setup_opt
 @_json_opt
 @_friendly
-def pose(file: str, z_method: str, z_range: str | None, page: int, setup_path: str | None,
-         as_json: bool) -> None:
+def pose(file: str, z_method: str, z_range: str | None, page: int, check_z: bool,
+         setup_path: str | None, as_json: bool) -> None:
     """The pose (X, Y, Z, alpha) of the pattern in one hologram FILE."""
     from holopose.io import read_image
     from holopose.pose import measure_pose
     img = read_image(file, page=page)
     setup = _load_setup(setup_path, img.shape[-2:])
     rng = _parse_range(z_range) if z_range else None
-    res = measure_pose(img, setup, z_method=z_method, z_range_um=rng)
+    res = measure_pose(img, setup, z_method=z_method, z_range_um=rng, check_z=check_z)
     rec = res.to_dict()
     text = (f"X = {res.x_um:.4f} um, Y = {res.y_um:.4f} um, Z = {res.z_um:.3f} um, alpha = "
             f"{res.alpha_rad:.6f} rad ({res.z_method} Z, {res.bits_read} bits, "
             f"{res.times_ms['total']:.0f} ms)" if res.decoded else
             f"not decoded: {res.reason} (Z = {res.z_um:.3f} um, {res.z_method})")
+    if math.isfinite(res.z_check_um):
+        text += f"\n  classical Z near it: {res.z_check_um:.3f} um"
+    if res.z_note:
+        text += f"\n  note: {res.z_note}"
     _emit(as_json, rec, text)
 
 

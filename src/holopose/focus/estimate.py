@@ -9,13 +9,9 @@ import numpy as np
 import torch
 
 from holopose.optics._checks import as_real_image
-from holopose.optics.setup import SetUp
+from holopose.optics.setup import SetUp, SetUpMismatchWarning
 
 __all__ = ["ZEstimate", "SetUpMismatchWarning", "estimate_z", "crop_grid", "random_crops"]
-
-
-class SetUpMismatchWarning(UserWarning):
-    """A learned model is applied to frames of a set-up other than its training set-up."""
 
 
 class ZEstimate(float):

@@ -10,7 +10,9 @@ import numpy as np
 import torch
 
 from holopose.focus.criteria import CRITERIA
+from holopose.focus.dots import flatten_dot_phase
 from holopose.optics import Field, demodulate
+from holopose.optics.offaxis import sideband_crop_shape
 from holopose.optics.propagate import transfer_function
 from holopose.optics.setup import SetUp
 
@@ -118,7 +120,7 @@ def _default_roi(field: Field, setup: SetUp, z_max: float) -> tuple[int, int, in
 def autofocus(hologram: Any, setup: SetUp, *, z_range_um: tuple[float, float] = (-250.0, 250.0),
               step_um: float | None = None, criterion: str = "binary-coherence",
               roi: tuple[int, int, int, int] | None = None, crop: int | None | str = "auto",
-              tol_um: float = 0.01) -> FocusResult:
+              tol_um: float = 0.01, dot_model: bool = True) -> FocusResult:
     """Find the refocus distance of best focus of a hologram (or of a demodulated Field).
 
     1. Sweep ``z_range_um`` with ``step_um`` (default a quarter of the depth of field) and
@@ -129,6 +131,11 @@ def autofocus(hologram: Any, setup: SetUp, *, z_range_um: tuple[float, float] = 
     With the default criterion (binary coherence, see :mod:`holopose.focus.criteria`) the
     global maximum of the sweep is the true focus, not a Talbot self-image: a self-image
     re-phases only the periodic part of the pattern, never its code.
+
+    With ``dot_model`` (the default) and a set-up whose dots have a core and a rim of different
+    phase, the dots' own spectral phase is divided out first (:func:`holopose.focus.dots.
+    flatten_dot_phase`, two FFTs): the focus is then the plane where the target looks like the
+    set-up's dot model, not the plane a criterion for two-level targets prefers.
     """
     t0 = time.perf_counter()
     fn = _criterion(criterion)
@@ -138,10 +145,18 @@ def autofocus(hologram: Any, setup: SetUp, *, z_range_um: tuple[float, float] = 
     if isinstance(hologram, Field):
         field = hologram
     else:
-        crop_size = auto_crop(setup) if crop == "auto" else crop
+        crop_size = crop
+        if crop == "auto":
+            h, w = np.shape(hologram)[-2:]
+            # A non-square frame keeps its aspect ratio (one pixel pitch for both axes): the
+            # smallest such grid that holds the side band.
+            crop_size = (auto_crop(setup) if h == w else
+                         sideband_crop_shape(setup, (h, w), reduction=8.0))
         field = demodulate(hologram, setup, crop=crop_size)
     if field.values.ndim != 2:
         raise ValueError("autofocus works on one frame at a time")
+    if dot_model:
+        field = flatten_dot_phase(field, setup)
     step = step_um if step_um is not None else setup.depth_of_field_um / 4
     if not step > 0:
         raise ValueError(f"step_um must be > 0, got {step_um}")

@@ -1,6 +1,7 @@
 """Architectures by name, and the model wrapper that knows its units."""
 from __future__ import annotations
 
+import math
 import warnings
 from typing import Any
 
@@ -47,11 +48,6 @@ def standardise_crops(crops: torch.Tensor) -> torch.Tensor:
     return ((x - mean) / std).unsqueeze(1)
 
 
-#: Set-up fields that change a raw hologram crop's fringes or content.
-_CROP_FIELDS = ("wavelength_um", "pixel_um", "na", "carrier_cpp", "curvature_per_um",
-                "aberrations", "reflection")
-
-
 class ZModel(nn.Module):
     """A Z regressor with its units: raw hologram crops in, Z in micrometres out.
 
@@ -81,31 +77,20 @@ class ZModel(nn.Module):
         # reaches a state dict, with the stamps of the weights it was built from.
         object.__setattr__(self, "_frozen", None)
         object.__setattr__(self, "_frozen_stamps", None)
+        object.__setattr__(self, "_frozen_device", None)
 
     @property
     def training_setup(self) -> "SetUp | None":
         """The set-up the model's training holograms were simulated with (None if unknown)."""
         from holopose.optics.setup import SetUp
-        data = self.metadata.get("setup")
-        if not isinstance(data, dict):
-            return None
-        known = {k: v for k, v in data.items() if k in SetUp.__dataclass_fields__}
-        # A model saved before a field existed was trained without it (its neutral value),
-        # not with today's default.
-        known.setdefault("curvature_per_um", 0.0)
-        return SetUp.from_dict(known)
+        return SetUp.from_training_record(self.metadata.get("setup"))
 
     def setup_differences(self, setup: "SetUp") -> list[str]:
         """What in ``setup`` differs from the training set-up and changes what a raw crop looks
-        like (carrier, pixel, wavelength, NA, curvature, aberrations, camera pixels, target);
-        one line each, "field: this set-up vs training". Empty when they match or the
-        training set-up is unknown."""
+        like (:meth:`SetUp.imaging_differences`); one line each, "field: this set-up vs
+        training". Empty when they match or the training set-up is unknown."""
         train = self.training_setup
-        if train is None:
-            return []
-        return [d for d in setup.differences(train) if d.split(":")[0].split(".")[0]
-                in _CROP_FIELDS or d.startswith(("camera.fill_factor", "pattern.period_um",
-                                                  "pattern.dot_size_um", "pattern.dot_"))]
+        return [] if train is None else setup.imaging_differences(train)
 
     @property
     def z_mid(self) -> float:
@@ -120,15 +105,40 @@ class ZModel(nn.Module):
 
         In eval mode without autograd, a frozen model (:meth:`freeze`) runs its inference-only
         copy; otherwise the network itself runs."""
-        if self._frozen is not None and not self.training and not torch.is_grad_enabled():
-            if self._weight_stamps() != self._frozen_stamps:
-                self.freeze()  # the weights moved (load_state_dict, an in-place edit, .to())
-            return self._frozen(x)
+        if not torch.is_grad_enabled():
+            frozen = self._current_frozen()
+            if frozen is not None:
+                return frozen(x)
         return self.net(x)
 
-    def _weight_stamps(self) -> list[tuple[int, int, str]]:
-        return [(t._version, t.data_ptr(), str(t.device))
-                for t in (*self.net.parameters(), *self.net.buffers())]
+    def _current_frozen(self) -> nn.Module | None:
+        """The frozen copy, rebuilt first if the weights moved since it was built (see
+        :meth:`freeze`); None when there is none or the model is in training mode."""
+        if self._frozen is None or self.training:
+            return None
+        if self._weight_stamps() != self._frozen_stamps[1]:
+            self.freeze()  # the weights moved (load_state_dict, an in-place edit, .to())
+        return self._frozen
+
+    def _weight_tensors(self) -> list[torch.Tensor]:
+        """The network's parameters and buffers (a shared one more than once), by a plain walk
+        of the module tree: what ``parameters()`` and ``buffers()`` yield, without building
+        their names, several times faster (it runs on every frozen call)."""
+        out: list[torch.Tensor] = []
+        stack: list[nn.Module] = [self.net]
+        while stack:
+            module = stack.pop()
+            out += module._parameters.values()
+            out += module._buffers.values()
+            stack += module._modules.values()
+        return [t for t in out if t is not None]
+
+    def _weight_stamps(self, tensors: list[torch.Tensor] | None = None
+                       ) -> list[tuple[int, int, int, torch.device]]:
+        """Which tensors the weights are, where their data lie and their version counters.
+        The ids stay unique while :attr:`_frozen_stamps` holds the tensors."""
+        tensors = self._weight_tensors() if tensors is None else tensors
+        return [(id(t), t._version, t.data_ptr(), t.device) for t in tensors]
 
     def freeze(self) -> "ZModel":
         """Precompute the network's weight-only terms for inference (eval mode, no autograd),
@@ -143,8 +153,12 @@ class ZModel(nn.Module):
         """
         self.eval()
         frozen = self.net.frozen() if hasattr(self.net, "frozen") else None
+        tensors = self._weight_tensors()
+        # (tensors, stamps): holding the tensors keeps their ids from being reused. The copy is
+        # set last, so that whoever sees it sees its stamps.
+        object.__setattr__(self, "_frozen_stamps", (tensors, self._weight_stamps(tensors)))
+        object.__setattr__(self, "_frozen_device", next(self.parameters()).device)
         object.__setattr__(self, "_frozen", frozen)
-        object.__setattr__(self, "_frozen_stamps", self._weight_stamps())
         return self
 
     @property
@@ -160,6 +174,7 @@ class ZModel(nn.Module):
     def train(self, mode: bool = True) -> "ZModel":
         if mode:
             object.__setattr__(self, "_frozen", None)
+            object.__setattr__(self, "_frozen_stamps", None)
         return super().train(mode)
 
     def to_um(self, out: torch.Tensor) -> torch.Tensor:
@@ -187,8 +202,13 @@ class ZModel(nn.Module):
         if t.ndim != 3 or tuple(t.shape[-2:]) != (s, s):
             raise ValueError(f"{self.arch} takes crops of {s} x {s} pixels, shaped (N, {s}, {s})"
                              f"; got {tuple(t.shape)}")
+        integral = not t.is_floating_point()
         t = t.float()
-        if not bool(torch.isfinite(t).all()):
+        # Integers are finite as floats. A sum is finite only if every term is (an infinity or
+        # a NaN makes it one); finite terms can still overflow it, so a non-finite sum takes
+        # the exact look (an element-wise test, several times slower than the sum).
+        if (not integral and not math.isfinite(t.sum().item())
+                and not bool(torch.isfinite(t).all())):
             raise ValueError("crops contain NaN or infinite values")
         return t
 
@@ -198,15 +218,24 @@ class ZModel(nn.Module):
         """Z (um) of each raw hologram crop (N, S, S) (uint8, uint16 or float), through the
         model's calibration if it has one (``raw=True``: the network's own Z)."""
         t = self.check_crops(crops)
-        was_training = self.training
-        self.eval()
-        device = next(self.parameters()).device
-        out = []
-        for start in range(0, len(t), batch_size):
-            x = standardise_crops(t[start:start + batch_size].to(device))
-            out.append(self.to_um(self(x)).cpu())
-        self.train(was_training)
-        z = torch.cat(out).double().numpy()
+        frozen = self._current_frozen()
+        if frozen is not None and not (self._forward_hooks or self._forward_pre_hooks):
+            # Frozen (what load_model returns): the copy has no modes to switch, and its
+            # weights were just checked; call it directly.
+            run, device, was_training = frozen, self._frozen_device, None
+        else:
+            was_training = self.training
+            self.eval()
+            run, device = self, next(self.parameters()).device
+        if 0 < len(t) <= batch_size:  # one batch (a single crop): no slicing, no concatenation
+            z = self.to_um(run(standardise_crops(t.to(device)))).cpu()
+        else:
+            z = torch.cat([self.to_um(run(standardise_crops(t[start:start + batch_size]
+                                                            .to(device)))).cpu()
+                           for start in range(0, len(t), batch_size)])
+        if was_training is not None:
+            self.train(was_training)
+        z = z.double().numpy()
         if self.calibration is not None and not raw:
             z = self.calibration.apply(z)
         lo, hi = self.z_range_um

@@ -26,6 +26,7 @@ import json
 import math
 import os
 import time
+import warnings
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -37,7 +38,7 @@ from torch import nn
 
 from holopose.models.store import (git_commit, model_paths, read_state, shipped_models,
                                    write_model_files)
-from holopose.optics.setup import SetUp
+from holopose.optics.setup import SetUp, SetUpMismatchWarning
 from holopose.pattern.decode import PatternPose, decode_pattern
 from holopose.pattern.frame import Pose, camera_to_pattern, pattern_to_camera
 from holopose.pattern.render import dot_coverage
@@ -185,14 +186,31 @@ class XYModel:
         p = torch.sigmoid(self.net(x))[:, 0].cpu().numpy()
         return p[0] if single else p
 
-    def decode(self, hologram: Any, **decode_kwargs: Any) -> PatternPose:
+    @property
+    def training_setup(self) -> SetUp | None:
+        """The set-up of the training holograms (None if the metadata records none)."""
+        return SetUp.from_training_record(self.metadata.get("setup"))
+
+    def decode(self, hologram: Any, setup: SetUp | None = None, **decode_kwargs: Any
+               ) -> PatternPose:
         """Absolute X, Y, alpha of the hologram's centre pixel (W/2, H/2) from its dot map.
 
-        ``decode_kwargs`` go to :func:`decode_pattern` (thresholds). ``details`` adds
-        ``dot_map``, ``thumbnail`` (64 x 64 site frame, see :func:`site_thumbnail`),
-        ``thumbnail_origin`` and ``map_time_s``.
+        ``setup``, when given, is the frame's set-up: a :class:`SetUpMismatchWarning` names
+        what differs from the training set-up (the net then sees fringes it never learned: on
+        a frame of another carrier it decoded 0.55 um wrong). ``decode_kwargs`` go to
+        :func:`decode_pattern` (thresholds). ``details`` adds ``dot_map``, ``thumbnail`` (64 x
+        64 site frame, see :func:`site_thumbnail`), ``thumbnail_origin``, ``map_time_s`` and
+        ``setup_mismatch`` (the differences, empty when none or unknown).
         """
         meta = self.metadata
+        train = self.training_setup
+        mismatch = tuple(setup.imaging_differences(train)) if (setup is not None
+                                                               and train is not None) else ()
+        if mismatch:
+            warnings.warn(SetUpMismatchWarning(
+                f"this XY model was trained on another set-up ({'; '.join(mismatch)}; this "
+                f"set-up vs training): its positions here are not what its accuracy figures "
+                f"describe"), stacklevel=2)
         t0 = time.perf_counter()
         dot_map = self.predict_map(hologram)
         map_time = time.perf_counter() - t0
@@ -204,7 +222,8 @@ class XYModel:
         dot_map[edge] = float(inner.mean())
         res = decode_pattern(dot_map, period_um=meta["period_um"], code_bits=meta["code_bits"],
                              pixel_um=map_px, **{"max_saturated": None, **decode_kwargs})
-        details = {**res.details, "dot_map": dot_map, "map_time_s": map_time}
+        details = {**res.details, "dot_map": dot_map, "map_time_s": map_time,
+                   "setup_mismatch": mismatch}
         if not res.decoded:
             return replace(res, details=details)
         # The map's centre cell (h/2, w/2) sits on hologram pixel (3 h/2 + 1, 3 w/2 + 1): one

@@ -16,7 +16,7 @@ from holopose.optics.wavefront import (curvature_centre, curvature_phase, pupil_
                                       remove_aberrations, remove_curvature)
 
 __all__ = ["CarrierPeak", "NoCarrierError", "detect_carrier", "sideband_filter", "demodulate",
-           "FocusedSideband"]
+           "FocusedSideband", "sideband_crop_shape", "REDUCTION"]
 
 
 class NoCarrierError(ValueError):
@@ -279,6 +279,64 @@ def _crop_shape(crop: int | tuple[int, int] | None, shape: tuple[int, int]
     return ch, cw
 
 
+#: Default reduction of :class:`FocusedSideband`'s grid: the smallest crop in the frame's aspect
+#: ratio with at least 1 / REDUCTION of its rows and columns (half the frame: the side band of
+#: the default set-up needs 0.4 of it), so that the code is read on about twice the pixel at
+#: every frame size.
+REDUCTION = 2
+
+
+def _smooth(n: int) -> bool:
+    """True when n has no prime factor above 7 (a fast FFT length)."""
+    for p in (2, 3, 5, 7):
+        while n % p == 0:
+            n //= p
+    return n == 1
+
+
+def sideband_crop_shape(setup: SetUp, shape: tuple[int, int] | None = None, *,
+                        reduction: float = REDUCTION, filter_edge: float = 0.1
+                        ) -> tuple[int, int]:
+    """The default reduced grid (rows, cols) for the side band of frames of ``shape``.
+
+    The smallest (rows, cols) that keeps the frame's aspect ratio exactly (square pixels:
+    rows * W == cols * H), has at least H / ``reduction`` rows (and W / ``reduction`` columns),
+    holds the side band's passband disc (2 (1 + ``filter_edge``) NA / lambda of the frame on
+    each axis) and has FFT-friendly sides (no prime factor above 7) where one exists up to the
+    full frame. It is (H / 2, W / 2) for even sides on the default set-up (512 x 512 for
+    1024 x 1024, 1024 x 1024 for 2048 x 2048, 384 x 512 for 768 x 1024), and the full frame
+    when no smaller grid keeps the aspect ratio (e.g. 1023 x 1024).
+
+    Args:
+        setup: the set-up (its NA, wavelength and pixel give the passband).
+        shape: (H, W) of the frames; default the set-up's.
+        reduction: the largest reduction of the grid's sides, >= 1.
+        filter_edge: relative width of the side-band filter's edge (see :func:`demodulate`).
+
+    Raises:
+        ValueError: even the full frame cannot hold the side band with its filter edge.
+    """
+    h, w = (int(n) for n in (tuple(shape) if shape is not None else setup.shape))
+    if h <= 0 or w <= 0:
+        raise ValueError(f"shape must be positive (rows, cols), got {(h, w)}")
+    if not reduction >= 1:
+        raise ValueError(f"reduction must be >= 1, got {reduction!r}")
+    need = 2 * setup.passband_radius_cpp * (1 + filter_edge)
+    if need > 1:
+        raise ValueError(f"the side band (2 (1 + {filter_edge:g}) NA / lambda = {need:.3f} of "
+                         f"the frame) does not fit in a {h} x {w} frame at all")
+    g = math.gcd(h, w)
+    hg, wg = h // g, w // g            # every aspect-keeping grid is (k hg, k wg), 1 <= k <= g
+    k = max(1, math.ceil(g / reduction - 1e-9))
+    while k < g and (k * hg < need * h or k * wg < need * w):
+        k += 1
+    for j in range(k, g + 1):
+        if _smooth(j * hg) and _smooth(j * wg):
+            k = j
+            break
+    return k * hg, k * wg
+
+
 def demodulate(hologram: Any, setup: SetUp, *, carrier_cpp: tuple[float, float] | None = None,
                crop: int | tuple[int, int] | None = None, background: Any = None,
                reference_phase: Any = None, remove_tilt: bool = False,
@@ -407,23 +465,33 @@ class FocusedSideband:
     Args:
         setup: the set-up (its carrier is used as given: no detection).
         shape: (H, W) of the frames; default the set-up's.
-        crop: side of the output grid; it must hold the side band (about 2.2 NA / lambda).
+        crop: the output grid: "auto" (default: :func:`sideband_crop_shape`, half the frame's
+            sides on the default set-up), a side (square frames) or (rows, cols) in the frame's
+            aspect ratio, or None for the full frame. It must hold the side band (about
+            2.2 NA / lambda of the frame).
         filter_edge: relative width of the filter's raised-cosine edge.
         origin_px: (row, col) of the frames' top-left pixel in the set-up's full frame (see
             :func:`demodulate`).
     """
 
-    def __init__(self, setup: SetUp, shape: tuple[int, int] | None = None, *, crop: int = 512,
+    def __init__(self, setup: SetUp, shape: tuple[int, int] | None = None, *,
+                 crop: int | tuple[int, int] | str | None = "auto",
                  filter_edge: float = 0.1, origin_px: tuple[int, int] | None = None):
         if not isinstance(setup, SetUp):
             raise TypeError(f"setup must be a holopose.SetUp, got {type(setup).__name__}")
-        h, w = tuple(shape) if shape is not None else setup.shape
+        h, w = (int(n) for n in (tuple(shape) if shape is not None else setup.shape))
+        if isinstance(crop, str):
+            if crop != "auto":
+                raise ValueError(f"crop must be 'auto', an integer, (rows, cols) or None, got "
+                                 f"{crop!r}")
+            crop = sideband_crop_shape(setup, (h, w), filter_edge=filter_edge)
         oh, ow = _crop_shape(crop, (h, w)) or (h, w)
         radius = setup.passband_radius_cpp
         need = 2 * radius * (1 + filter_edge)
         if oh < need * h or ow < need * w:
-            raise ValueError(f"crop {(oh, ow)} is too small for the side band: it needs at least "
-                             f"{math.ceil(need * h)} x {math.ceil(need * w)} pixels")
+            raise ValueError(f"crop {(oh, ow)} is too small for the side band of a {h} x {w} "
+                             f"frame: it needs at least {math.ceil(need * h)} x "
+                             f"{math.ceil(need * w)} pixels (crop='auto' chooses one)")
         self.setup, self.shape, self.out_shape = setup, (h, w), (oh, ow)
         fxc, fyc = setup.carrier_cpp
         self.kx, self.ky = round(fxc * w), round(fyc * h)

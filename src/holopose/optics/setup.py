@@ -16,7 +16,8 @@ from typing import Any
 
 import tomli_w
 
-__all__ = ["CameraModel", "PatternSpec", "Aberrations", "Dust", "SetUp"]
+__all__ = ["CameraModel", "PatternSpec", "Aberrations", "Dust", "SetUp", "SetUpMismatchWarning",
+           "IMAGING_FIELDS"]
 
 
 #: The reference instrument's carrier (fx, fy), cycles/px, measured sub-bin on a real frame
@@ -206,6 +207,15 @@ class Dust:
                  "a finite number > 0", self.cell_um)
 
 
+class SetUpMismatchWarning(UserWarning):
+    """A learned model is applied to frames of a set-up other than its training set-up."""
+
+
+#: SetUp fields (top level) that change what a raw hologram of the target looks like.
+IMAGING_FIELDS = ("wavelength_um", "pixel_um", "na", "carrier_cpp", "curvature_per_um",
+                  "aberrations", "reflection")
+
+
 @dataclass(frozen=True)
 class SetUp:
     """A digital holographic microscope observing a megarena pattern (DESIGN.md section 3).
@@ -359,6 +369,26 @@ class SetUp:
         out: list[str] = []
         walk(self.to_dict(), other.to_dict(), "", out)
         return out
+
+    def imaging_differences(self, other: "SetUp") -> list[str]:
+        """:meth:`differences` restricted to what changes a raw hologram's look (the carrier,
+        pixel, wavelength, NA, curvature, aberrations, reflection, the camera's fill factor,
+        the pattern's period and dots): what a model trained on ``other`` would notice."""
+        return [d for d in self.differences(other)
+                if d.split(":")[0].split(".")[0] in IMAGING_FIELDS
+                or d.startswith(("camera.fill_factor", "pattern.period_um", "pattern.dot_",
+                                 "pattern.rim_"))]
+
+    @classmethod
+    def from_training_record(cls, data: Any) -> "SetUp | None":
+        """The set-up a model's metadata records (None if it records none). Fields the record
+        lacks had their neutral value then (a model saved before curvature existed was trained
+        without it), not today's default."""
+        if not isinstance(data, dict):
+            return None
+        known = {k: v for k, v in data.items() if k in cls.__dataclass_fields__}
+        known.setdefault("curvature_per_um", 0.0)
+        return cls.from_dict(known)
 
     def replace(self, **changes: Any) -> "SetUp":
         """A copy with some fields changed (validated again)."""

@@ -35,6 +35,7 @@ import torch
 from holopose.optics._checks import as_real_image
 from holopose.optics.setup import SetUp
 from holopose.optics.wavefront import curvature_centre, curvature_phase, pupil_phase
+from holopose.pattern.render import dot_spectrum
 
 __all__ = ["LobeMeter", "LobeMeasurement", "FINE_ORDERS", "CODE_ORDERS", "z_span_um"]
 
@@ -159,6 +160,24 @@ class LobeMeter:
         self.carrier = np.array(setup.carrier_cpp, dtype=np.float64)
         self.g_nominal = setup.pixel_um / setup.pattern.period_um
         self.noise_probes = self._noise_probes()
+        self.dot_pair_phase = self._dot_pair_phases()
+
+    def _dot_pair_phases(self) -> dict[tuple[float, float], float]:
+        """2 arg of the dot's spectrum at each lobe order: what a pair sum holds besides Z.
+
+        Zero for every order when the dot is one uniform contrast (its spectrum is then real
+        times one complex number, common to all pairs); a core and a rim of different phase
+        make it depend on the order, which read as defocus would bias Z by microns.
+        """
+        pattern = self.setup.pattern
+        orders = np.array(FINE_ORDERS + CODE_ORDERS, dtype=np.float64)
+        spec = dot_spectrum(pattern, self.setup.wavelength_um, orders[:, 0] / pattern.period_um,
+                            orders[:, 1] / pattern.period_um, self.setup.reflection)
+        ref = dot_spectrum(pattern, self.setup.wavelength_um, np.array(1 / pattern.period_um),
+                           np.array(0.0), self.setup.reflection)
+        # Against the (1, 0) lobe's, so that a uniform dot gives exactly zero everywhere.
+        rel = np.angle(spec / ref) if abs(ref) > 0 else np.zeros(len(orders))
+        return {tuple(np.round(o, 6)): float(_wrap(2 * r)) for o, r in zip(orders, rel)}
 
     # ------------------------------------------------------------------ DFT machinery
     def _dft(self, wimg: torch.Tensor, f: np.ndarray, plain: np.ndarray | None = None
@@ -420,7 +439,8 @@ class LobeMeter:
             i, j = pair(o)
             if snr[i] < MIN_SNR or snr[j] < MIN_SNR:
                 continue
-            rows.append((phase[i] + phase[j], 2 * kz[0] - kz[i] - kz[j],
+            rows.append((phase[i] + phase[j] - self.dot_pair_phase.get(tuple(np.round(o, 6)), 0.0),
+                         2 * kz[0] - kz[i] - kz[j],
                          math.hypot(sig[i], sig[j]), o))
         s = np.array([r[0] for r in rows])
         d = np.array([r[1] for r in rows])

@@ -21,7 +21,8 @@ from holopose.optics.setup import PatternSpec
 from holopose.pattern.code import site_sequence, sites_per_axis
 from holopose.pattern.frame import Pose
 
-__all__ = ["render_dots", "render_reflectance", "dot_reflectance", "dot_coverage"]
+__all__ = ["render_dots", "render_reflectance", "dot_reflectance", "dot_coverage",
+           "dot_spectrum"]
 
 
 def dot_reflectance(pattern: PatternSpec, wavelength_um: float, reflection: bool = True
@@ -29,6 +30,48 @@ def dot_reflectance(pattern: PatternSpec, wavelength_um: float, reflection: bool
     """Complex reflectance of a dot relative to the background: a exp(i k h)."""
     k = (4 if reflection else 2) * math.pi / wavelength_um
     return complex(pattern.dot_amplitude * np.exp(1j * k * pattern.dot_height_um))
+
+
+def _indicator_spectrum(shape: str, size_um: float, fx: np.ndarray, fy: np.ndarray
+                        ) -> np.ndarray:
+    """Fourier transform (um^2) of one dot's 0/1 indicator, centred, at (fx, fy) cycles/um."""
+    if size_um <= 0:
+        return np.zeros(np.broadcast(fx, fy).shape)
+    if shape == "square":
+        return size_um ** 2 * np.sinc(size_um * fx) * np.sinc(size_um * fy)
+    radius = size_um / 2
+    arg = 2 * math.pi * radius * np.hypot(fx, fy)
+    j1 = torch.special.bessel_j1(torch.from_numpy(np.asarray(arg, dtype=np.float64))).numpy()
+    with np.errstate(invalid="ignore", divide="ignore"):
+        airy = np.where(arg > 1e-9, 2 * j1 / np.where(arg > 1e-9, arg, 1.0), 1.0)
+    return math.pi * radius ** 2 * airy
+
+
+def dot_spectrum(pattern: PatternSpec, wavelength_um: float, fx_um: np.ndarray,
+                 fy_um: np.ndarray, reflection: bool = True) -> np.ndarray:
+    """Fourier transform of one dot's contrast r - 1 (core and rim), complex (um^2).
+
+    The lattice lobe of order (n1, n2) is this at (n1, n2) / P times the sites' structure
+    factor; the structure factor's phase cancels in a pair of opposite lobes, so a pair's phase
+    sum holds 2 arg of this, which depends on the order as soon as the core and the rim have
+    contrasts of different phase (the Talbot Z then needs it, ``LobeMeter``).
+
+    Args:
+        pattern: the target (dot shape, size, reflectances, rim).
+        wavelength_um: the wavelength, um (for the heights' phases).
+        fx_um, fy_um: frequencies in the pattern's frame, cycles/um (any broadcastable shapes).
+        reflection: reflection (phase 4 pi h / lambda) or transmission (2 pi h / lambda).
+    """
+    fx, fy = np.asarray(fx_um, dtype=np.float64), np.asarray(fy_um, dtype=np.float64)
+    kappa = dot_reflectance(pattern, wavelength_um, reflection) - 1.0
+    whole = _indicator_spectrum(pattern.dot_shape, pattern.dot_size_um, fx, fy)
+    if pattern.rim_width_um <= 0:
+        return kappa * whole
+    k = (4 if reflection else 2) * math.pi / wavelength_um
+    k_rim = pattern.rim_amplitude * np.exp(1j * k * pattern.rim_height_um) - 1.0
+    core = _indicator_spectrum(pattern.dot_shape, pattern.dot_size_um
+                               - 2 * pattern.rim_width_um, fx, fy)
+    return kappa * core + k_rim * (whole - core)
 
 
 def _interval(a: float, b: np.ndarray, lo: float, hi: float) -> tuple[np.ndarray, np.ndarray]:

@@ -61,6 +61,12 @@ class FrameCalibration:
         sideband_radius_cpp: radius of the side band seen above the noise, cycles/px.
         envelope_ratio: max / min of the heavily smoothed frame over its central 80 %.
         mean_dn: the frame's mean level, DN.
+        z_classical_um: the classical Z (binary coherence, within 15 um of the Talbot Z) with
+            the calibrated set-up, um: a check of the dot model (both methods read Z through
+            it, in different ways; NaN if not measured).
+        lobe_ratio, lobe_ratio_model: |A(1,1) A(-1,-1)| / |A(1,0) A(-1,0)| of the lattice lobes
+            (means over both diagonals and both axes), measured and as the set-up's dot model
+            predicts it: a check of the dot model that does not depend on Z.
     """
 
     carrier_cpp: tuple[float, float]
@@ -78,6 +84,9 @@ class FrameCalibration:
     sideband_radius_cpp: float
     envelope_ratio: float
     mean_dn: float
+    z_classical_um: float = math.nan
+    lobe_ratio: float = math.nan
+    lobe_ratio_model: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -182,6 +191,28 @@ def _envelope_ratio(frame: torch.Tensor, period_px: float) -> float:
     return float(core.max() / max(core.min(), 1e-12))
 
 
+def _lobe_ratio(details: dict[str, Any]) -> float:
+    """|A(1,1) A(-1,-1)| / |A(1,0) A(-1,0)|, both means over the two lattice directions."""
+    orders = [tuple(np.round(o, 6)) for o in details["orders"]]
+    amp = np.abs(np.asarray(details["amplitude"]))
+
+    def pair(o: tuple[float, float]) -> float:
+        return float(amp[orders.index(o)] * amp[orders.index((-o[0], -o[1]))])
+    axes = 0.5 * (pair((1.0, 0.0)) + pair((0.0, 1.0)))
+    diagonals = 0.5 * (pair((1.0, 1.0)) + pair((1.0, -1.0)))
+    return diagonals / axes if axes > 0 else math.nan
+
+
+def _lobe_ratio_model(setup: SetUp) -> float:
+    from holopose.pattern.render import dot_spectrum
+    f = 1.0 / setup.pattern.period_um
+    d11 = dot_spectrum(setup.pattern, setup.wavelength_um, np.array(f), np.array(f),
+                       setup.reflection)
+    d10 = dot_spectrum(setup.pattern, setup.wavelength_um, np.array(f), np.array(0.0),
+                       setup.reflection)
+    return float(abs(d11) ** 2 / abs(d10) ** 2) if abs(d10) > 0 else math.nan
+
+
 def _calibrate_frame(img: torch.Tensor, base: SetUp, background: Any,
                      z_range_um: tuple[float, float] | None
                      ) -> tuple[FrameCalibration, SetUp, str, dict[str, Any]]:
@@ -219,6 +250,11 @@ def _calibrate_frame(img: torch.Tensor, base: SetUp, background: Any,
     pixel = float(np.mean(axes_um))
     setup = setup.replace(pixel_um=pixel)
     check = measure_pose(img, setup, z_range_um=z_range_um)
+    z_classical = math.nan
+    if math.isfinite(check.z_um):
+        from holopose.focus.search import autofocus
+        z_classical = autofocus(img, setup, z_range_um=(check.z_um - 15.0,
+                                                        check.z_um + 15.0)).z_um
     frame = FrameCalibration(
         carrier_cpp=carrier, curvature_per_um=curvature, residual_phase_rad=rms,
         pixel_um=pixel, pixel_axes_um=axes_um, z_um=float(check.z_um),
@@ -226,7 +262,8 @@ def _calibrate_frame(img: torch.Tensor, base: SetUp, background: Any,
         y_um=check.y_um, alpha_rad=check.alpha_rad, reason=check.reason,
         sideband_radius_cpp=_sideband_radius(img, carrier),
         envelope_ratio=_envelope_ratio(img, base.pattern.period_um / pixel),
-        mean_dn=float(img.mean()))
+        mean_dn=float(img.mean()), z_classical_um=float(z_classical),
+        lobe_ratio=_lobe_ratio(lm.details), lobe_ratio_model=_lobe_ratio_model(setup))
     figures = {"lobe_freqs_cpp": lm.details.get("freq_cpp"), "carrier_cpp": carrier,
                "residual_phase": resid, "z_um": float(check.z_um)}
     return frame, setup, peak.source, figures
@@ -304,6 +341,15 @@ def calibrate_setup(frames: Any, *, period_um: float, code_bits: int, base: SetU
         warnings.append(f"the two lattice axes give pixels of {pix_axes[0]:.5f} and "
                         f"{pix_axes[1]:.5f} um: the target is tilted or the pixels are not "
                         f"square; the mean is kept")
+    for i, f in enumerate(results):
+        if math.isfinite(f.z_classical_um) and abs(f.z_classical_um - f.z_um) > 1.0:
+            warnings.append(f"frame {i}: the Talbot Z ({f.z_um:.2f} um) and the classical Z "
+                            f"({f.z_classical_um:.2f} um) differ by more than 1 um: the dots "
+                            f"are not the set-up's dot model (PatternSpec dot_* and rim_*)")
+        if abs(f.lobe_ratio / f.lobe_ratio_model - 1) > 0.25:
+            warnings.append(f"frame {i}: the lattice's diagonal / axial lobe ratio is "
+                            f"{f.lobe_ratio:.3f}, the set-up's dot model predicts "
+                            f"{f.lobe_ratio_model:.3f}: the dots are not its dot model")
     radius = float(np.median([f.sideband_radius_cpp for f in results]))
     if radius > 1.3 * setup.passband_radius_cpp or radius < 0.6 * setup.passband_radius_cpp:
         warnings.append(f"the side band's radius ({radius:.3f} cycles/px) is far from the "

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 import time
 import warnings
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 from holopose.focus import estimate_z
@@ -20,7 +20,12 @@ from holopose.optics import demodulate, propagate
 from holopose.optics.setup import SetUp
 from holopose.pattern.decode import PatternPose, decode_pattern
 
-__all__ = ["MeasuredPose", "measure_pose", "learned_alpha_range_rad"]
+__all__ = ["MeasuredPose", "measure_pose", "learned_alpha_range_rad", "Z_AGREEMENT_UM"]
+
+#: Talbot and classical Z further apart than this (um) get a note in the result.
+Z_AGREEMENT_UM = 1.0
+#: Half-width of the classical search about the Talbot Z for the check, um.
+_CHECK_HALF_RANGE_UM = 10.0
 
 
 @dataclass(frozen=True)
@@ -38,6 +43,9 @@ class MeasuredPose:
         sigma_um: 1-sigma of (x, y) from the phase fits, um.
         sigma_z_um: 1-sigma of Z from the lobes' noise, um (Talbot Z only; NaN otherwise).
         times_ms: wall time of each stage ("z", "reconstruct", "decode", "total"), ms.
+        z_check_um: the classical Z near the Talbot Z (``check_z``), um; NaN when not checked.
+        z_note: when the two differ by more than :data:`Z_AGREEMENT_UM`, which one is kept and
+            why ("" otherwise).
     """
 
     x_um: float
@@ -53,6 +61,8 @@ class MeasuredPose:
     sigma_um: tuple[float, float] = (float("nan"), float("nan"))
     times_ms: dict[str, float] = field(default_factory=dict)
     sigma_z_um: float = float("nan")
+    z_check_um: float = float("nan")
+    z_note: str = ""
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -74,7 +84,8 @@ def _quarter_turn_distance(alpha: float) -> float:
 
 def measure_pose(hologram: Any, setup: SetUp, *, z_method: str = "talbot",
                  z_range_um: tuple[float, float] | None = None,
-                 origin_px: tuple[int, int] | None = None) -> MeasuredPose:
+                 origin_px: tuple[int, int] | None = None, check_z: bool = False
+                 ) -> MeasuredPose:
     """The pose of the pattern in one off-axis hologram (H, W), raw DN.
 
     Args:
@@ -89,10 +100,17 @@ def measure_pose(hologram: Any, setup: SetUp, *, z_method: str = "talbot",
         origin_px: (row, col) of the frame's top-left pixel in the set-up's full frame, when
             the frame is a window of it: it places the set-up's curvature, whose centre is the
             full frame's (default: a window centred on the full frame).
+        check_z: with "talbot", also run the classical autofocus within 10 um of the Talbot Z
+            (about 1 s at 1024 px) and report it as ``z_check_um``. Both read Z through the
+            set-up's dot model, in different ways; when they differ by more than 1 um,
+            ``z_note`` says so. The Talbot Z is kept: it has a stated uncertainty from every
+            lattice order's phase, where a sharpness maximum has none.
 
-    With "talbot", the code is read on a 512 x 512 reconstruction with the lattice the lobes
-    measured (:class:`holopose.pose.spectral.AbsoluteMeter`); for many frames of one shape, use
-    an ``AbsoluteMeter`` directly (its grids are computed once) or a
+    With "talbot", the code is read on a reconstruction at half the frame's rows and columns
+    (512 x 512 for a 1024 x 1024 frame, 1024 x 1024 for 2048 x 2048; any size and aspect ratio,
+    :func:`holopose.optics.offaxis.sideband_crop_shape`) with the lattice the lobes measured
+    (:class:`holopose.pose.spectral.AbsoluteMeter`); for many frames of one shape, use an
+    ``AbsoluteMeter`` directly (its grids are computed once) or a
     :class:`holopose.track.Tracker`.
 
     Z comes from ``z_method``. A learned Z is replaced by the classical autofocus (over
@@ -126,7 +144,22 @@ def measure_pose(hologram: Any, setup: SetUp, *, z_method: str = "talbot",
     fallback = ""
     method = z_method
     if z_method == "talbot":
-        return _measure_talbot(hologram, setup, z_range_um, t_start, origin_px)
+        res_t = _measure_talbot(hologram, setup, z_range_um, t_start, origin_px)
+        if not check_z or not math.isfinite(res_t.z_um):
+            return res_t
+        half = _CHECK_HALF_RANGE_UM
+        zc = classical_z((res_t.z_um - half, res_t.z_um + half))
+        note = ""
+        if abs(zc - res_t.z_um) > Z_AGREEMENT_UM:
+            note = (f"the Talbot Z ({res_t.z_um:.2f} um, sigma {res_t.sigma_z_um:.2f}) and the "
+                    f"classical Z ({zc:.2f} um) differ by {abs(zc - res_t.z_um):.2f} um: the "
+                    f"Talbot Z is kept (an uncertainty from every lattice order's phase); the "
+                    f"dots are probably not the set-up's dot model (holopose calibrate, "
+                    f"holopose twin)")
+        total = res_t.times_ms.get("total", 0.0) + times.get("z", 0.0)
+        return replace(res_t, z_check_um=zc, z_note=note,
+                       times_ms={**res_t.times_ms, "z_check": times.get("z", 0.0),
+                                 "total": total})
     if z_method == "classical":
         z = classical_z(z_range_um or (-250.0, 250.0))
         res = decode_at(z)

@@ -5,8 +5,11 @@
 1. the lattice lobes of the raw frame (:class:`holopose.pattern.lobes.LobeMeter`): Z from the
    Talbot phases (absolute over +-``z_span_um``, about +-180 um on the default set-up), the
    lattice vectors, the tilt and the fine phases;
-2. the in-focus field at that Z on a 512 x 512 grid (:class:`holopose.optics.offaxis.
-   FocusedSideband`: one real FFT of the frame, one small inverse FFT), tilt flattened;
+2. the in-focus field at that Z on a reduced grid (:class:`holopose.optics.offaxis.
+   FocusedSideband`: one real FFT of the frame, small inverse FFTs), tilt flattened; by
+   default half the frame's rows and columns (:func:`holopose.optics.offaxis.
+   sideband_crop_shape`: 512 x 512 for 1024 x 1024 frames, 1024 x 1024 for 2048 x 2048), so
+   that the grid holds the side band's passband at any frame size and aspect ratio;
 3. the code reading of :func:`holopose.pattern.decode.decode_pattern` on that field, with the
    lattice from step 1 (no second spectral fit).
 
@@ -23,12 +26,17 @@ from typing import Any
 import numpy as np
 
 from holopose.optics._checks import as_real_image
-from holopose.optics.offaxis import FocusedSideband
+from holopose.optics.offaxis import REDUCTION, FocusedSideband, sideband_crop_shape
 from holopose.optics.setup import SetUp
 from holopose.pattern.decode import Lattice, PatternPose, decode_pattern
 from holopose.pattern.lobes import LobeMeasurement, LobeMeter, z_span_um
 
-__all__ = ["AbsoluteMeter", "AbsoluteResult", "pattern_axes"]
+__all__ = ["AbsoluteMeter", "AbsoluteResult", "pattern_axes", "MIN_PERIOD_PX"]
+
+#: The default reduced grid keeps at least this many of its pixels a pattern period (the code
+#: reader's lattice search stops at 4 px): on a set-up with a coarse pixel it is finer than
+#: half the frame's sides (on the default set-up, 14.7 px a period, it is half).
+MIN_PERIOD_PX = 6.0
 
 
 @dataclass(frozen=True)
@@ -84,18 +92,31 @@ class AbsoluteMeter:
     Args:
         setup: the set-up.
         shape: (H, W) of the frames; default the set-up's.
-        crop: side of the reduced reconstruction grid used for the code reading.
+        crop: the reduced reconstruction grid used for the code reading: "auto" (default:
+            :func:`holopose.optics.offaxis.sideband_crop_shape`, half the frame's rows and
+            columns on the default set-up), a side for square frames (clipped to the frame),
+            or (rows, cols) in the frame's aspect ratio. It must hold the side band's passband.
         origin_px: (row, col) of the frames' top-left pixel in the set-up's full frame, for
             windows of it (it places the set-up's curvature; default: centred frames).
+
+    Raises:
+        ValueError: frames too small for the lattice lobes (16 pattern periods a side), or a
+            ``crop`` that does not hold the side band (the message gives the size it needs).
     """
 
-    def __init__(self, setup: SetUp, shape: tuple[int, int] | None = None, *, crop: int = 512,
+    def __init__(self, setup: SetUp, shape: tuple[int, int] | None = None, *,
+                 crop: int | tuple[int, int] | str = "auto",
                  origin_px: tuple[int, int] | None = None):
         if not isinstance(setup, SetUp):
             raise TypeError(f"setup must be a holopose.SetUp, got {type(setup).__name__}")
         self.setup = setup
-        self.shape = tuple(shape) if shape is not None else tuple(setup.shape)
-        crop = min(crop, *self.shape)
+        self.shape = tuple(int(n) for n in (shape if shape is not None else setup.shape))
+        if isinstance(crop, str) and crop == "auto":
+            period_px = setup.pattern.period_um / setup.pixel_um
+            crop = sideband_crop_shape(
+                setup, self.shape, reduction=max(1.0, min(REDUCTION, period_px / MIN_PERIOD_PX)))
+        elif isinstance(crop, int) and not isinstance(crop, bool):
+            crop = min(crop, *self.shape)
         self.lobes = LobeMeter(setup, self.shape, origin_px=origin_px)
         self.focus = FocusedSideband(setup, self.shape, crop=crop, origin_px=origin_px)
         self.scale = self.shape[1] / self.focus.out_shape[1]
@@ -130,6 +151,15 @@ class AbsoluteMeter:
 
         if not lm.found:
             return result(False, lm.reason)
+        # The code reader's rule (3(N + 1) periods across the shorter side), said of the frame
+        # rather than of the reduced grid, whose size would mean nothing to the user.
+        min_view = 3 * (p.code_bits + 1)
+        views = min(self.shape) / lm.period_px
+        if views < min_view:
+            return result(False, f"only {views:.1f} periods across the view of this "
+                          f"{self.shape[0]} x {self.shape[1]} px frame; decoding needs at least "
+                          f"3(N+1) = {min_view} (frames of at least "
+                          f"{math.ceil(min_view * lm.period_px)} px a side)")
         t1 = time.perf_counter()
         field = self.focus.field(None, lm.z_um, tilt_cpp=lm.tilt_cpp,
                                  block=self.focus._spectrum(holo))

@@ -98,14 +98,17 @@ class Tracker:
             doubt).
         z_prior_um: a Z to start from (within +-30 um) when the target may sit beyond the
             Talbot-phase Z range (+-``AbsoluteMeter.z_span_um``); None measures Z absolutely.
-        crop: side of the reduced reconstruction used for code readings.
+        crop: the reduced reconstruction used for code readings (see
+            :class:`holopose.pose.spectral.AbsoluteMeter`; "auto": half the frame's rows and
+            columns on the default set-up, for any frame size).
 
     ``counts`` holds the number of frames of each mode, ``rereads_corrected`` the code readings
     that disagreed with the tracked position (the tracked one was replaced).
     """
 
     def __init__(self, setup: SetUp, *, shape: tuple[int, int] | None = None,
-                 reread_every: int = 25, z_prior_um: float | None = None, crop: int = 512):
+                 reread_every: int = 25, z_prior_um: float | None = None,
+                 crop: int | tuple[int, int] | str = "auto"):
         if not isinstance(setup, SetUp):
             raise TypeError(f"setup must be a holopose.SetUp, got {type(setup).__name__}")
         if not isinstance(reread_every, int) or reread_every < 0:
