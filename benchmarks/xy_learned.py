@@ -35,6 +35,11 @@ METHODS = ("classical_truez", "classical_af", "learned")
 def main(argv: list[str] | None = None) -> int:
     ap = case_parser(seed=21, out="runs/xy-learned.csv", threads=1)
     ap.add_argument("--model", default="xynet-1")
+    ap.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS),
+                    help="methods to run (the others' columns stay empty)")
+    ap.add_argument("--model-setup", action="store_true",
+                    help="simulate with the model's own training set-up, not today's default "
+                         "(xynet-1 learned from holopose 0.1's)")
     ap.add_argument("--summary-only", action="store_true", help="Summarise an existing CSV.")
     args = ap.parse_args(argv)
     if args.summary_only:
@@ -50,8 +55,9 @@ def main(argv: list[str] | None = None) -> int:
     from holopose.simulate.hologram import simulate_hologram
     from holopose.simulate.views import truth_for_window
 
-    setup = SetUp.default()
     model = load_xy_model(args.model)
+    setup = (model.training_setup.replace(shape=SetUp.default().shape) if args.model_setup
+             else SetUp.default())
     train = model.metadata.get("training", {})
     if args.seed in (train.get("seed"), (train.get("seed") or 0) + 1000):
         raise SystemExit(f"--seed {args.seed} is one of the model's training seeds")
@@ -69,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
         win = holo[r0:r0 + h, c0:c0 + wd]
         truth = truth_for_window(setup, pose, window)
         results = {}
-        for m in METHODS:
+        for m in args.methods:
             t0 = time.perf_counter()
             if m == "learned":
                 res = model.decode(win)
@@ -87,8 +93,8 @@ def main(argv: list[str] | None = None) -> int:
             (row[f"{m}_err_x_nm"], row[f"{m}_err_y_nm"],
              row[f"{m}_err_alpha_urad"]) = pose_errors(res, truth)
             results[m] = res
-        res = results["learned"]
-        if res.decoded:
+        res = results.get("learned")
+        if res is not None and res.decoded:
             thumb = res.details["thumbnail"]
             i0, j0 = res.details["thumbnail_origin"]
             jj, ii = np.meshgrid(np.arange(j0, j0 + thumb.shape[0]),
@@ -99,6 +105,8 @@ def main(argv: list[str] | None = None) -> int:
             row["thumb_wrong"] = int(((thumb > 0.5) != truth_bits)[seen].sum())
 
     run_cases(args, setup, fields, f"xy_learned model={args.model} seed={args.seed} "
+              f"setup={'model' if args.model_setup else 'default'} "
+              f"methods={','.join(args.methods)} "
               "units: um, rad, nm, urad, ms", measure)
     print_summary(args.out)
     return 0
@@ -109,6 +117,8 @@ def summarise(path: Path) -> dict:
     half_period_nm = 4500.0
     out: dict = {"n": len(rows)}
     for m in METHODS:
+        if not any(r.get(f"{m}_decoded") for r in rows):
+            continue                                    # not run
         dec = [r for r in rows if r[f"{m}_decoded"] == "1"]
         errs = [[float(r[f"{m}_err_x_nm"]), float(r[f"{m}_err_y_nm"])] for r in dec]
         wrong = [e for e in errs if max(abs(e[0]), abs(e[1])) > half_period_nm]
@@ -125,7 +135,8 @@ def summarise(path: Path) -> dict:
                   if rows else None, "decoded_by_z": by_z}
     cells = sum(int(r["thumb_cells"]) for r in rows if r.get("thumb_cells"))
     wrong_cells = sum(int(r["thumb_wrong"]) for r in rows if r.get("thumb_wrong"))
-    out["learned"]["thumbnail_cell_error"] = wrong_cells / cells if cells else None
+    if "learned" in out:
+        out["learned"]["thumbnail_cell_error"] = wrong_cells / cells if cells else None
     return out
 
 
@@ -138,7 +149,7 @@ def print_summary(path: Path) -> None:
 
     def fmt(v: float | None, nd: int = 1) -> str:
         return "-" if v is None else f"{v:.{nd}f}"
-    for m in METHODS:
+    for m in (m for m in METHODS if m in s):
         r = s[m]
         print(f"| {m} | {r['decoded']}/{n} | {r['wrong']} | {fmt(r['xy_rms_nm'])} | "
               f"{fmt(r['xy_max_nm'])} | {fmt(r['alpha_rms_urad'])} | {fmt(r['median_ms'], 0)} |")

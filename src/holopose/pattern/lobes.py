@@ -34,7 +34,7 @@ import torch
 
 from holopose.optics._checks import as_real_image
 from holopose.optics.setup import SetUp
-from holopose.optics.wavefront import curvature_centre, curvature_phase, pupil_phase
+from holopose.optics.wavefront import curvature_centre, pupil_phase
 from holopose.pattern.render import dot_spectrum
 
 __all__ = ["LobeMeter", "LobeMeasurement", "FINE_ORDERS", "CODE_ORDERS", "z_span_um"]
@@ -147,12 +147,16 @@ class LobeMeter:
         # most of its magnitude (the weak code-period lobes sink into the noise). The frame
         # times exp(-i psi) has a flat side band again; the zero order and the conjugate band,
         # far away in frequency, are spread further and do not matter.
-        self.dechirp = None
+        # The curvature's phase is separable, psi = psi_y(row) + psi_x(col): the lobe sums
+        # take it into their DFT kernels (the frame stays real, no extra cost a frame), and
+        # only the spectrum search builds the de-chirped frame (`dechirp`, on first use).
+        self._psi_x = self._psi_y = None
+        self._dechirp: torch.Tensor | None = None
         if setup.curvature_per_um:
-            bend = curvature_phase((h, w), setup.pixel_um, setup.wavelength_um,
-                                   setup.curvature_per_um,
-                                   centre_px=curvature_centre(setup, (h, w), origin_px))
-            self.dechirp = torch.polar(torch.ones_like(bend), -bend).to(torch.complex64)
+            crow, ccol = curvature_centre(setup, (h, w), origin_px)
+            k = math.pi * setup.curvature_per_um / setup.wavelength_um * setup.pixel_um ** 2
+            self._psi_x = k * (torch.arange(w, dtype=torch.float64) - ccol) ** 2
+            self._psi_y = k * (torch.arange(h, dtype=torch.float64) - crow) ** 2
         m0 = float(wx.sum() * wy.sum())
         self.m2 = (float((wx * self.u ** 2).sum() * wy.sum()) / m0,
                    float((wy * self.v ** 2).sum() * wx.sum()) / m0)
@@ -179,13 +183,25 @@ class LobeMeter:
         rel = np.angle(spec / ref) if abs(ref) > 0 else np.zeros(len(orders))
         return {tuple(np.round(o, 6)): float(_wrap(2 * r)) for o, r in zip(orders, rel)}
 
+    @property
+    def dechirp(self) -> torch.Tensor | None:
+        """exp(-i psi) over the frame (complex64 (H, W)), psi the set-up's curvature phase
+        (:func:`holopose.optics.wavefront.curvature_phase` at the frames' place); None for a
+        flat set-up."""
+        if self._psi_x is None:
+            return None
+        if self._dechirp is None:
+            bend = self._psi_y[:, None] + self._psi_x[None, :]
+            self._dechirp = torch.polar(torch.ones_like(bend), -bend).to(torch.complex64)
+        return self._dechirp
+
     # ------------------------------------------------------------------ DFT machinery
     def _dft(self, wimg: torch.Tensor, f: np.ndarray, plain: np.ndarray | None = None
              ) -> tuple[np.ndarray, tuple[np.ndarray, ...], np.ndarray]:
         """Windowed DFT of the frame, phase referenced to the centre pixel, in one product.
 
         Args:
-            wimg: the windowed frame (H, W).
+            wimg: the windowed frame (H, W), real (a curved set-up's de-chirp is in the kernels).
             f: K frequencies (K, 2) = (fx, fy), cycles/px, with their moments.
             plain: J more frequencies (J, 2) without moments.
 
@@ -201,6 +217,10 @@ class LobeMeter:
         fy = torch.from_numpy(np.ascontiguousarray(allf[:, 1]))
         ax = (-2 * math.pi) * fx[:, None] * self.u[None, :]
         ay = (-2 * math.pi) * fy[:, None] * self.v[None, :]
+        if self._psi_x is not None:
+            # the frame times exp(-i psi): psi's two parts go into the two kernels
+            ax = ax - self._psi_x[None, :]
+            ay = ay - self._psi_y[None, :]
         cx, sx = torch.cos(ax).float(), torch.sin(ax).float()
         u, u2 = self.u32, self.u32 * self.u32
         cols = [cx, sx, cx[:k] * u, sx[:k] * u, cx[:k] * u2, sx[:k] * u2]
@@ -208,19 +228,11 @@ class LobeMeter:
         n = k + j
         # Column blocks (cos, sin) of each sum: n, n, k, k, k, k wide.
         edges = np.cumsum([0, n, n, k, k, k, k])
-        if wimg.is_complex():
-            # A de-chirped frame (a curved set-up): (wr + i wi)(c + i s) per block.
-            re, im = (wimg.real @ kernel).double(), (wimg.imag @ kernel).double()
+        rows = (wimg @ kernel).double()                               # (H, 2(K+J) + 4K)
 
-            def block(b: int) -> torch.Tensor:
-                (c0, c1), (s0, s1) = edges[2 * b:2 * b + 2], edges[2 * b + 1:2 * b + 3]
-                return torch.complex(re[:, c0:c1] - im[:, s0:s1], re[:, s0:s1] + im[:, c0:c1])
-        else:
-            rows = (wimg @ kernel).double()                           # (H, 2(K+J) + 4K)
-
-            def block(b: int) -> torch.Tensor:
-                (c0, c1), (s0, s1) = edges[2 * b:2 * b + 2], edges[2 * b + 1:2 * b + 3]
-                return torch.complex(rows[:, c0:c1], rows[:, s0:s1])
+        def block(b: int) -> torch.Tensor:
+            (c0, c1), (s0, s1) = edges[2 * b:2 * b + 2], edges[2 * b + 1:2 * b + 3]
+            return torch.complex(rows[:, c0:c1], rows[:, s0:s1])
         ey = torch.polar(torch.ones_like(ay), ay).T                    # (H, K+J)
         r = block(0)
         a = (ey * r).sum(0).numpy()
@@ -342,10 +354,9 @@ class LobeMeter:
             raise ValueError(f"the frame is {img.shape[0]} x {img.shape[1]} px, this meter "
                              f"measures {self.shape[0]} x {self.shape[1]} px frames")
         wimg = (img - img.mean()) * self.window
-        if self.dechirp is not None:
-            wimg = wimg * self.dechirp
         if lattice is None:
-            found = self._search(wimg)
+            chirp = self.dechirp
+            found = self._search(wimg if chirp is None else wimg * chirp)
             if isinstance(found, str):
                 return LobeMeasurement(False, reason=found, seconds=time.perf_counter() - t0)
             dc, g1, g2 = found
