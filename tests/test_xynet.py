@@ -175,3 +175,29 @@ def test_xynet_says_when_the_frame_set_up_is_not_its_training_set_up():
     with _w.catch_warnings():
         _w.simplefilter("error", SetUpMismatchWarning)
         assert model.decode(holo, own).details["setup_mismatch"] == ()
+
+
+def test_shipped_xynet2_reads_todays_default_set_up():
+    """xynet-2, trained on today's default (the reference instrument's carrier, pixel and
+    curvature): right or refused, never wrong, on raw 768 x 768 windows; no set-up warning."""
+    import warnings as _w
+
+    from holopose.optics.setup import SetUpMismatchWarning
+    from holopose.simulate.hologram import simulate_hologram
+    model = load_xy_model("xynet-2")
+    setup = SetUp.default()
+    window = (128, 128, 768, 768)
+    decoded = 0
+    for k, (z, alpha) in enumerate([(-35.0, 2.2), (12.0, -0.6), (50.0, 1.1)]):
+        pose = Pose(x_um=30_000.0 + 7_000 * k, y_um=80_000.0 - 9_000 * k, z_um=z,
+                    alpha_rad=alpha, beta_rad=0.001, gamma_rad=-0.002)
+        holo = simulate_hologram(setup, pose, seed=100 + k)[128:896, 128:896]
+        truth = truth_for_window(setup, pose, window)
+        with _w.catch_warnings():
+            _w.simplefilter("error", SetUpMismatchWarning)
+            res = model.decode(holo, setup)
+        if res.decoded:
+            decoded += 1
+            assert abs(res.x_um - truth.x_um) < 0.5 and abs(res.y_um - truth.y_um) < 0.5
+            assert abs(math.remainder(res.alpha_rad - alpha, 2 * math.pi)) < 1e-3
+    assert decoded >= 2

@@ -362,7 +362,7 @@ def focus(file: str, method: str, crops: int | None, seed: int | None, z_range: 
               "instead of using the set-up's (the detected one absorbs the target's tilt, which "
               "then shifts the refocused image by Z tan(2 tilt)).")
 @click.option("--learned", default=None, metavar="MODEL", help="FILE is a hologram: read it "
-              "with a learned-XY model (e.g. xynet-1) instead of reconstructing it.")
+              "with a learned-XY model (e.g. xynet-2) instead of reconstructing it.")
 @click.option("--page", type=int, default=0, show_default=True)
 @_setup_opt
 @_json_opt
@@ -893,7 +893,7 @@ def bench_z_cmd(models: str, repeats: int, device: str, no_onnx: bool, no_compil
 @click.option("--repeats", type=int, default=21, show_default=True)
 @click.option("--threads", type=int, default=None, help="torch threads (default: torch's).")
 @click.option("--learned", default=None, metavar="MODEL",
-              help="Also time a learned-XY model (e.g. xynet-1) on a 768 x 768 hologram.")
+              help="Also time a learned-XY model (e.g. xynet-2) on a 768 x 768 hologram.")
 @_json_opt
 @_friendly
 def bench_xy_cmd(size: int, repeats: int, threads: int | None, learned: str | None,
