@@ -117,6 +117,28 @@ def test_load_refuses_other_files(tmp_path):
         load_xy_model(tmp_path / "m")
 
 
+def _three_views_right_or_refused(model, setup):
+    """Three raw 768 x 768 windows (camera noise, Z and tilts within the training range, alpha
+    anywhere) of ``setup``, decoded with ``setup`` given: at least two decoded, all right.
+    Returns the last window and its result."""
+    from holopose.simulate.hologram import simulate_hologram
+    window = (128, 128, 768, 768)
+    decoded = 0
+    for k, (z, alpha) in enumerate([(-35.0, 2.2), (12.0, -0.6), (50.0, 1.1)]):
+        pose = Pose(x_um=30_000.0 + 7_000 * k, y_um=80_000.0 - 9_000 * k, z_um=z,
+                    alpha_rad=alpha, beta_rad=0.001, gamma_rad=-0.002)
+        holo = simulate_hologram(setup, pose, seed=100 + k)[128:896, 128:896]
+        truth = truth_for_window(setup, pose, window)
+        res = model.decode(holo, setup)
+        if res.decoded:
+            decoded += 1
+            assert abs(res.x_um - truth.x_um) < 0.5 and abs(res.y_um - truth.y_um) < 0.5
+            assert abs(math.remainder(res.alpha_rad - alpha, 2 * math.pi)) < 1e-3
+            assert res.details["thumbnail"].shape == (64, 64)
+    assert decoded >= 2
+    return holo, res
+
+
 def test_shipped_xynet_reads_raw_holograms(tmp_path, setup):
     """The shipped model, on raw 768 x 768 windows of simulated holograms (camera noise, Z and
     tilts within its training range, alpha anywhere): right or refused, never wrong; and the
@@ -125,26 +147,12 @@ def test_shipped_xynet_reads_raw_holograms(tmp_path, setup):
 
     from holopose.cli.main import cli
     from holopose.io import write_image
-    from holopose.simulate.hologram import simulate_hologram
     model = load_xy_model("xynet-1")
     assert model.z_range_um == (-70.0, 70.0)
     # xynet-1 learned from holopose 0.1's set-up (carrier axes swapped): on today's default
     # it reads wrong positions (0.55 um off in one view), so it is tested on its own set-up
     setup = SetUp.legacy_v01()
-    window = (128, 128, 768, 768)
-    decoded = 0
-    for k, (z, alpha) in enumerate([(-35.0, 2.2), (12.0, -0.6), (50.0, 1.1)]):
-        pose = Pose(x_um=30_000.0 + 7_000 * k, y_um=80_000.0 - 9_000 * k, z_um=z,
-                    alpha_rad=alpha, beta_rad=0.001, gamma_rad=-0.002)
-        holo = simulate_hologram(setup, pose, seed=100 + k)[128:896, 128:896]
-        truth = truth_for_window(setup, pose, window)
-        res = model.decode(holo)
-        if res.decoded:
-            decoded += 1
-            assert abs(res.x_um - truth.x_um) < 0.5 and abs(res.y_um - truth.y_um) < 0.5
-            assert abs(math.remainder(res.alpha_rad - alpha, 2 * math.pi)) < 1e-3
-            assert res.details["thumbnail"].shape == (64, 64)
-    assert decoded >= 2
+    holo, res = _three_views_right_or_refused(model, setup)
     write_image(tmp_path / "h.tif", holo)
     out = CliRunner().invoke(cli, ["decode", str(tmp_path / "h.tif"), "--learned", "xynet-1",
                                    "--json"])
@@ -183,21 +191,6 @@ def test_shipped_xynet2_reads_todays_default_set_up():
     import warnings as _w
 
     from holopose.optics.setup import SetUpMismatchWarning
-    from holopose.simulate.hologram import simulate_hologram
-    model = load_xy_model("xynet-2")
-    setup = SetUp.default()
-    window = (128, 128, 768, 768)
-    decoded = 0
-    for k, (z, alpha) in enumerate([(-35.0, 2.2), (12.0, -0.6), (50.0, 1.1)]):
-        pose = Pose(x_um=30_000.0 + 7_000 * k, y_um=80_000.0 - 9_000 * k, z_um=z,
-                    alpha_rad=alpha, beta_rad=0.001, gamma_rad=-0.002)
-        holo = simulate_hologram(setup, pose, seed=100 + k)[128:896, 128:896]
-        truth = truth_for_window(setup, pose, window)
-        with _w.catch_warnings():
-            _w.simplefilter("error", SetUpMismatchWarning)
-            res = model.decode(holo, setup)
-        if res.decoded:
-            decoded += 1
-            assert abs(res.x_um - truth.x_um) < 0.5 and abs(res.y_um - truth.y_um) < 0.5
-            assert abs(math.remainder(res.alpha_rad - alpha, 2 * math.pi)) < 1e-3
-    assert decoded >= 2
+    with _w.catch_warnings():
+        _w.simplefilter("error", SetUpMismatchWarning)
+        _three_views_right_or_refused(load_xy_model("xynet-2"), SetUp.default())
