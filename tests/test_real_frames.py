@@ -361,3 +361,61 @@ def test_overlapping_windows_agree_with_the_calibrated_pixel():
     assert abs((b.x_um - a.x_um) - (ca * xc + sa * yc)) < 0.02
     assert abs((b.y_um - a.y_um) - (-sa * xc + ca * yc)) < 0.02
     assert abs(b.z_um - a.z_um) < 0.3
+
+
+def test_calibrate_measures_the_astigmatism_from_the_lattice_lobes():
+    """Astigmatism (0.6 rad at 30 deg) has opposite signs on the lattice's two axes, so the pair
+    sums of one frame give it; calibrate puts it into the set-up. A frame without it gets none.
+    (Spherical aberration is not separable from defocus at these orders: not fitted.)"""
+    from holopose.optics.setup import Aberrations
+    sim = SETUP.replace(shape=(768, 768), aberrations=Aberrations(
+        astigmatism_rad=0.6, astigmatism_angle_rad=0.5236))
+    pose = hp.Pose(x_um=20_000.0, y_um=30_000.0, z_um=40.0, alpha_rad=0.3)
+    setup, rep = calibrate_setup(hp.simulate_hologram(sim, pose, seed=0), period_um=9.0,
+                                 code_bits=12, base=SETUP)
+    assert rep.astigmatism["fitted"]
+    assert setup.aberrations.astigmatism_rad == pytest.approx(0.6, abs=0.02)
+    assert setup.aberrations.astigmatism_angle_rad == pytest.approx(0.5236, abs=0.02)
+    assert abs(rep.frames[0].z_um - 40.0) < 0.25 and rep.decoded
+    _, clean = calibrate_setup(hp.simulate_hologram(SETUP.replace(shape=(768, 768)), pose, seed=0),
+                               period_um=9.0, code_bits=12, base=SETUP)
+    assert not clean.astigmatism["fitted"]
+
+
+def test_calibrate_fits_the_spherical_aberration_that_makes_the_z_methods_agree():
+    """1 rad of spherical aberration, unknown to the base set-up, moves the Talbot and classical
+    Z apart (the lobes see rho <= 0.5, the criterion the whole pupil). With the dot model
+    passing its check, calibrate finds the spherical aberration that closes the gap, and the
+    Talbot Z lands on the label; without the fit it does not."""
+    from holopose.optics.setup import Aberrations
+    sim = SETUP.replace(shape=(768, 768), aberrations=Aberrations(spherical_rad=1.0))
+    holo = hp.simulate_hologram(sim, hp.Pose(x_um=20_000.0, y_um=30_000.0, z_um=30.0,
+                                             alpha_rad=0.3), seed=0)
+    setup, rep = calibrate_setup(holo, period_um=9.0, code_bits=12, base=SETUP)
+    assert rep.spherical["fitted"] and abs(rep.spherical["gap_before_um"]) > 0.6
+    assert setup.aberrations.spherical_rad == pytest.approx(1.0, abs=0.3)
+    assert abs(rep.frames[0].z_um - 30.0) < 0.3
+    assert abs(rep.frames[0].z_classical_um - rep.frames[0].z_um) < 0.3
+    _, plain = calibrate_setup(holo, period_um=9.0, code_bits=12, base=SETUP,
+                               fit_spherical=False)
+    assert abs(plain.frames[0].z_um - 30.0) > 1.0 and not plain.spherical.get("fitted")
+
+
+@pytest.mark.parametrize("effects", ["curvature", "dots", "envelope", "dust", "aberrations",
+                                     "tilt", "all"])
+def test_the_z_methods_agree_under_each_real_frame_effect(effects):
+    """Each effect alone (and all together), known to the set-up as after a calibration: the
+    Talbot Z and the classical Z are each within 0.5 um of the label, and decoding works."""
+    from holopose.focus.search import autofocus
+    base = SETUP.replace(shape=(768, 768))
+    flat = base.replace(curvature_per_um=0.0)
+    s = {"curvature": base, "tilt": flat, "all": with_effects(base, "all")}.get(
+        effects) or with_effects(flat, effects)
+    tilt = 0.0022 if effects in ("tilt", "all") else 0.0
+    pose = hp.Pose(x_um=33_000.0, y_um=27_000.0, z_um=-47.0, alpha_rad=2.0, beta_rad=tilt,
+                   gamma_rad=-0.5 * tilt)
+    holo = hp.simulate_hologram(s, pose, seed=8)
+    res = hp.measure_pose(holo, s)
+    assert res.decoded, res.reason
+    assert abs(res.z_um - pose.z_um) < 0.5
+    assert abs(autofocus(holo, s, z_range_um=(-57.0, -37.0)).z_um - pose.z_um) < 0.5

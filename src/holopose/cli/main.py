@@ -576,6 +576,22 @@ def calibrate(frames: tuple[str, ...], period_um: float, code_bits: int,
              f" found {report.carrier_source}",
              f"  pixel     {setup.pixel_um:.5f} um (from the {period_um:g} um lattice)",
              f"  curvature {setup.curvature_per_um:.3g} /um (removed by demodulation)"]
+    ast = report.astigmatism
+    if ast.get("fitted"):
+        lines.append(f"  astigmatism {ast['astigmatism_rad']:.3f} rad at "
+                     f"{ast['astigmatism_angle_rad']:.3f} rad (from the lattice lobes; "
+                     f"spherical aberration is not measured)")
+    sph = report.spherical
+    if sph.get("fitted"):
+        lines.append(f"  spherical aberration {sph['spherical_rad']:.3f} rad (closes a "
+                     f"{sph['gap_before_um']:+.2f} um gap between the classical and Talbot Z "
+                     f"to {sph['gap_after_um']:+.2f} um; holds if the dot model is right)")
+    elif sph.get("skipped"):
+        lines.append(f"  spherical aberration not fitted: {sph['skipped']}")
+    if "cos_rad" in ast and not ast.get("fitted"):
+        lines.append(f"  astigmatism below what the lobes resolve ("
+                     f"{math.hypot(ast['cos_rad'], ast['sin_rad']):.3f} rad, sigma "
+                     f"{math.hypot(ast['sigma_cos_rad'], ast['sigma_sin_rad']):.3f}): not set")
     for i, f in enumerate(report.frames):
         state = (f"decoded X {f.x_um:.3f} um, Y {f.y_um:.3f} um, alpha {f.alpha_rad:.5f} rad"
                  if f.decoded else f"not decoded: {f.reason}")

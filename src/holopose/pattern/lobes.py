@@ -445,11 +445,12 @@ class LobeMeter:
 
         # Pair sums: S = A + 2 pi Z d, d = 2 kz(t) - kz(t + o) - kz(t - o).
         positive = [o for o in map(tuple, orders) if (o[0] > 0 or (o[0] == 0 and o[1] > 0))]
-        rows = []
+        rows, lobe_pairs = [], []
         for o in positive:
             i, j = pair(o)
             if snr[i] < MIN_SNR or snr[j] < MIN_SNR:
                 continue
+            lobe_pairs.append((i, j))
             rows.append((phase[i] + phase[j] - self.dot_pair_phase.get(tuple(np.round(o, 6)), 0.0),
                          2 * kz[0] - kz[i] - kz[j],
                          math.hypot(sig[i], sig[j]), o))
@@ -502,7 +503,11 @@ class LobeMeter:
         theta = tuple(float(_wrap(h + math.pi * round(float(_wrap(s - constant - h)) / math.pi)))
                       for h, s in zip(half, (s1, s2)))
         single = (s1, s2)
-        details.update(z_fit_rows=len(rows), pair_sum_residuals=res)
+        ij = np.array(lobe_pairs)
+        details.update(z_fit_rows=len(rows), pair_sum_residuals=res, pairs={
+            "order": np.array([r[3] for r in rows]), "sum": unwrapped, "d": d, "sigma": sd,
+            "f_plus_cpum": obj[ij[:, 0]], "f_minus_cpum": obj[ij[:, 1]], "a": fit_a,
+            "z": fit_z})
         return LobeMeasurement(True, z_um=fit_z, sigma_z_um=sigma_z, z_coarse_um=z_coarse,
                                theta=theta, sigma_theta=sigma_theta, single=single,
                                constant_rad=constant, residual_rad=residual, seconds=time.perf_counter() - t0, **base)

@@ -16,12 +16,18 @@ For each frame:
    known period over their mean length is the object-space pixel;
 4. **check**: :func:`holopose.pose.measure_pose` decodes the frame with the calibrated set-up.
 
+Then, over all frames, the **astigmatism** left in the lattice lobes' pair sums is fitted
+(:func:`_fit_astigmatism`); above 0.05 rad and 3 sigma it goes into the set-up and every frame
+is measured again. Spherical aberration is not separable from defocus at the lattice orders
+within the pupil, and is not fitted.
+
 Over several frames the medians are kept and their spread reported. What else the frames show
 (the side band's radius, the envelope, the reference level) is reported, not fitted into the
 set-up.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import asdict, dataclass, field
 from typing import Any
@@ -39,6 +45,13 @@ __all__ = ["calibrate_setup", "CalibrationReport", "CalibrationError", "FrameCal
 
 #: The background wave is low-passed to this share of the lattice frequency.
 _LOWPASS_SHARE = 0.3
+#: Astigmatism smaller than this (rad at the pupil's edge) is left out of the set-up.
+_ASTIG_MIN_RAD = 0.05
+#: The Z disagreement (classical - Talbot, um) that triggers the spherical fit, and the
+#: expected sensitivity to an unknown spherical aberration (um per rad, measured on the
+#: reference set-up with the real-frame effects: +1.9 um Talbot, +3.5 um classical).
+_SPHERICAL_TRIGGER_UM = 0.3
+_SPHERICAL_SLOPE_UM_PER_RAD = -1.6
 #: Grid of the curvature fit (the side band is demodulated onto it), px.
 _FIT_GRID = 256
 
@@ -100,6 +113,12 @@ class CalibrationReport:
         warnings: what the user should know (spreads between frames, frames not decoded).
         figures: data for the report's figures (spectrum, refocused amplitude, residual phase)
             of the first frame; not part of :meth:`to_dict`.
+        astigmatism: the astigmatism fit of the lattice lobes' pair sums: ``cos_rad``,
+            ``sin_rad`` (c cos 2 theta + s sin 2 theta at the pupil's edge) and their sigmas, and
+            ``fitted`` (it was put into the set-up: above 0.05 rad and 3 sigma).
+        spherical: the spherical-aberration fit (``fit_spherical``): ``gap_before_um`` (mean
+            classical - Talbot Z), ``spherical_rad``, ``gap_after_um``, ``fitted``, or
+            ``skipped`` with the reason; empty when the two Z agreed within 0.3 um.
     """
 
     setup: SetUp
@@ -107,6 +126,8 @@ class CalibrationReport:
     carrier_source: str
     warnings: tuple[str, ...]
     figures: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
+    astigmatism: dict[str, Any] = field(default_factory=dict)
+    spherical: dict[str, Any] = field(default_factory=dict)
 
     @property
     def decoded(self) -> bool:
@@ -121,6 +142,7 @@ class CalibrationReport:
                 "curvature_per_um": s.curvature_per_um,
                 "z_um": [f.z_um for f in self.frames], "decoded": self.decoded,
                 "carrier_source": self.carrier_source, "warnings": list(self.warnings),
+                "astigmatism": self.astigmatism, "spherical": self.spherical,
                 "frames": [asdict(f) for f in self.frames], "setup": s.to_dict()}
 
 
@@ -213,6 +235,92 @@ def _lobe_ratio_model(setup: SetUp) -> float:
     return float(abs(d11) ** 2 / abs(d10) ** 2) if abs(d10) > 0 else math.nan
 
 
+def _fit_astigmatism(pairs: list[dict[str, Any]], setup: SetUp
+                     ) -> tuple[float, float, float, float]:
+    """Astigmatism left in the lattice lobes' pair sums, jointly over frames.
+
+    Each pair sum is A_i + 2 pi Z_i d + W(t + o) + W(t - o) (W: the pupil phase the set-up does
+    not take out). Astigmatism, rho^2 cos 2(theta - phi), has opposite signs on the two lattice
+    axes and so parts from defocus in one frame; spherical aberration (rho^4) does not, at the
+    orders within the pupil (a 9 um lattice at NA 0.2 reaches rho = 0.53), and is not fitted.
+
+    Returns (c, s, sigma_c, sigma_s), rad: astigmatism = c cos 2 theta + s sin 2 theta.
+    """
+    from holopose.optics.setup import Aberrations
+    from holopose.optics.wavefront import pupil_phase
+    units = (Aberrations(astigmatism_rad=1.0),
+             Aberrations(astigmatism_rad=1.0, astigmatism_angle_rad=math.pi / 4))
+    n = len(pairs)
+    rows, values, weights = [], [], []
+    for i, p in enumerate(pairs):
+        basis = [sum(pupil_phase(torch.from_numpy(f[:, 0]), torch.from_numpy(f[:, 1]), u,
+                                 setup.na, setup.wavelength_um).numpy()
+                     for f in (p["f_plus_cpum"], p["f_minus_cpum"])) for u in units]
+        for k in range(len(p["sum"])):
+            row = np.zeros(2 * n + 2)
+            row[i], row[n + i] = 1.0, 2 * math.pi * p["d"][k]
+            row[2 * n:] = basis[0][k], basis[1][k]
+            rows.append(row)
+            values.append(p["sum"][k])
+            weights.append(1.0 / p["sigma"][k])
+    design, y, w = np.array(rows), np.array(values), np.array(weights)
+    if len(y) < 2 * n + 3:
+        return 0.0, 0.0, math.inf, math.inf
+    sol, *_ = np.linalg.lstsq(design * w[:, None], y * w, rcond=None)
+    cov = np.linalg.pinv((design * w[:, None]).T @ (design * w[:, None]))
+    return (float(sol[-2]), float(sol[-1]), float(math.sqrt(cov[-2, -2])),
+            float(math.sqrt(cov[-1, -1])))
+
+
+def _with_astigmatism(setup: SetUp, c: float, s: float) -> SetUp:
+    """``setup`` with (c cos 2 theta + s sin 2 theta) added to its astigmatism."""
+    ab = setup.aberrations
+    c0 = ab.astigmatism_rad * math.cos(2 * ab.astigmatism_angle_rad) + c
+    s0 = ab.astigmatism_rad * math.sin(2 * ab.astigmatism_angle_rad) + s
+    return setup.replace(aberrations=dataclasses.replace(
+        ab, astigmatism_rad=math.hypot(c0, s0), astigmatism_angle_rad=0.5 * math.atan2(s0, c0)))
+
+
+def _z_disagreement(imgs: list[torch.Tensor], setup: SetUp, z_guess: list[float]) -> float:
+    """Mean classical minus Talbot Z over the frames with ``setup``, um (NaN if none)."""
+    from holopose.focus.search import autofocus
+    diffs = []
+    for img, z0 in zip(imgs, z_guess):
+        if not math.isfinite(z0):
+            continue
+        lm = LobeMeter(setup, tuple(img.shape)).measure(img, z_prior_um=z0)
+        if not lm.found:
+            continue
+        zc = autofocus(img, setup, z_range_um=(lm.z_um - 10.0, lm.z_um + 10.0)).z_um
+        diffs.append(zc - lm.z_um)
+    return float(np.mean(diffs)) if diffs else math.nan
+
+
+def _fit_spherical(imgs: list[torch.Tensor], setup: SetUp, z_guess: list[float]
+                   ) -> tuple[float, float, int]:
+    """The spherical aberration (rad at the pupil's edge) that makes the classical and the
+    Talbot Z agree, by secant steps; (value, disagreement left (um), evaluations).
+
+    The two methods weigh the pupil differently (the Talbot lobes reach rho = 0.5, the
+    classical criterion the whole pupil), so an unknown rho^4 term moves them apart: 1 rad by
+    about 1.6 um on the reference set-up, which also gives the first step."""
+    ab = setup.aberrations
+
+    def f(value: float) -> float:
+        return _z_disagreement(imgs, setup.replace(aberrations=dataclasses.replace(
+            ab, spherical_rad=value)), z_guess)
+    x0, f0 = ab.spherical_rad, f(ab.spherical_rad)
+    if not math.isfinite(f0):
+        return x0, f0, 1
+    x1 = x0 - f0 / _SPHERICAL_SLOPE_UM_PER_RAD
+    f1, evals = f(x1), 2
+    while abs(f1) > 0.05 and evals < 6 and f1 != f0 and math.isfinite(f1):
+        x0, f0, x1 = x1, f1, x1 - f1 * (x1 - x0) / (f1 - f0)
+        f1 = f(x1)
+        evals += 1
+    return float(x1), float(f1), evals
+
+
 def _calibrate_frame(img: torch.Tensor, base: SetUp, background: Any,
                      z_range_um: tuple[float, float] | None
                      ) -> tuple[FrameCalibration, SetUp, str, dict[str, Any]]:
@@ -265,13 +373,14 @@ def _calibrate_frame(img: torch.Tensor, base: SetUp, background: Any,
         mean_dn=float(img.mean()), z_classical_um=float(z_classical),
         lobe_ratio=_lobe_ratio(lm.details), lobe_ratio_model=_lobe_ratio_model(setup))
     figures = {"lobe_freqs_cpp": lm.details.get("freq_cpp"), "carrier_cpp": carrier,
-               "residual_phase": resid, "z_um": float(check.z_um)}
+               "residual_phase": resid, "z_um": float(check.z_um),
+               "pairs": lm.details.get("pairs")}
     return frame, setup, peak.source, figures
 
 
 def calibrate_setup(frames: Any, *, period_um: float, code_bits: int, base: SetUp | None = None,
-                    background: Any = None, z_range_um: tuple[float, float] | None = None
-                    ) -> tuple[SetUp, CalibrationReport]:
+                    background: Any = None, z_range_um: tuple[float, float] | None = None,
+                    fit_spherical: bool = True) -> tuple[SetUp, CalibrationReport]:
     """Measure a set-up from one or more real frames of a known megarena pattern.
 
     Args:
@@ -284,6 +393,9 @@ def calibrate_setup(frames: Any, *, period_um: float, code_bits: int, base: SetU
             carrier.
         z_range_um: where the target may be, when beyond the Talbot range (as
             :func:`holopose.pose.measure_pose`).
+        fit_spherical: when the classical and Talbot Z differ by more than 0.3 um and the dot
+            model passes its lobe-ratio check, fit the spherical aberration that makes them
+            agree (a model-based estimate: it holds if the dot model is right).
 
     Returns:
         (setup, report): the calibrated set-up and a :class:`CalibrationReport`.
@@ -308,16 +420,56 @@ def calibrate_setup(frames: Any, *, period_um: float, code_bits: int, base: SetU
     if len(shapes) > 1:
         raise CalibrationError(f"the frames must have one shape, got {sorted(shapes)}")
     base = base.replace(shape=tuple(imgs[0].shape))
-    results, figures, sources = [], {}, []
-    for i, img in enumerate(imgs):
-        try:
-            frame, _, source, figs = _calibrate_frame(img, base, background, z_range_um)
-        except CalibrationError as exc:
-            raise CalibrationError(f"frame {i}: {exc}") from None
-        results.append(frame)
-        sources.append(source)
-        if i == 0:
-            figures = figs
+    def run_frames(base: SetUp) -> tuple[list, dict, list, list]:
+        results, figures, sources, pairs = [], {}, [], []
+        for i, img in enumerate(imgs):
+            try:
+                frame, _, source, figs = _calibrate_frame(img, base, background, z_range_um)
+            except CalibrationError as exc:
+                raise CalibrationError(f"frame {i}: {exc}") from None
+            results.append(frame)
+            sources.append(source)
+            if figs.get("pairs") is not None:
+                pairs.append(figs["pairs"])
+            if i == 0:
+                figures = figs
+        return results, figures, sources, pairs
+
+    results, figures, sources, pairs = run_frames(base)
+    # Astigmatism from the lobes' pair sums; if it is there, every frame is measured again
+    # with it taken out (the Talbot Z, the decode check and the classical Z all change).
+    astig = {"fitted": False}
+    if pairs:
+        c, sn, sc, ss = _fit_astigmatism(pairs, base)
+        astig.update(cos_rad=c, sin_rad=sn, sigma_cos_rad=sc, sigma_sin_rad=ss)
+        if math.hypot(c, sn) > max(_ASTIG_MIN_RAD, 3 * math.hypot(sc, ss)):
+            base = _with_astigmatism(base, c, sn)
+            astig.update(fitted=True, astigmatism_rad=base.aberrations.astigmatism_rad,
+                         astigmatism_angle_rad=base.aberrations.astigmatism_angle_rad)
+            results, figures, sources, _ = run_frames(base)
+    # Spherical aberration: not in the lobes, but the two Z methods part under it. Fitted only
+    # when the dot model passes its Z-independent check (the lobe ratio), since a wrong dot
+    # model parts them too.
+    spherical: dict[str, Any] = {"fitted": False}
+    gaps = [f.z_classical_um - f.z_um for f in results if math.isfinite(f.z_classical_um)]
+    dots_ok = all(abs(f.lobe_ratio / f.lobe_ratio_model - 1) <= 0.1 for f in results)
+    if gaps and abs(float(np.mean(gaps))) > _SPHERICAL_TRIGGER_UM and fit_spherical:
+        spherical["gap_before_um"] = float(np.mean(gaps))
+        if not dots_ok:
+            spherical["skipped"] = "the dot model fails its lobe-ratio check"
+        else:
+            trial = base.replace(
+                carrier_cpp=tuple(float(c) for c in np.median(
+                    np.array([f.carrier_cpp for f in results]), 0)),
+                curvature_per_um=float(np.median([f.curvature_per_um for f in results])),
+                pixel_um=float(np.median([f.pixel_um for f in results])))
+            value, left, evals = _fit_spherical(imgs, trial, [f.z_um for f in results])
+            spherical.update(spherical_rad=value, gap_after_um=left, evaluations=evals)
+            if math.isfinite(left) and abs(left) < abs(spherical["gap_before_um"]):
+                spherical["fitted"] = True
+                base = base.replace(aberrations=dataclasses.replace(
+                    base.aberrations, spherical_rad=value))
+                results, figures, sources, _ = run_frames(base)
     carriers = np.array([f.carrier_cpp for f in results])
     setup = base.replace(
         carrier_cpp=tuple(float(c) for c in np.median(carriers, 0)),
@@ -345,7 +497,9 @@ def calibrate_setup(frames: Any, *, period_um: float, code_bits: int, base: SetU
         if math.isfinite(f.z_classical_um) and abs(f.z_classical_um - f.z_um) > 1.0:
             warnings.append(f"frame {i}: the Talbot Z ({f.z_um:.2f} um) and the classical Z "
                             f"({f.z_classical_um:.2f} um) differ by more than 1 um: the dots "
-                            f"are not the set-up's dot model (PatternSpec dot_* and rim_*)")
+                            f"are not the set-up's dot model (PatternSpec dot_* and rim_*), "
+                            f"or the objective has spherical aberration, which calibrate "
+                            f"cannot measure (Aberrations.spherical_rad)")
         if abs(f.lobe_ratio / f.lobe_ratio_model - 1) > 0.25:
             warnings.append(f"frame {i}: the lattice's diagonal / axial lobe ratio is "
                             f"{f.lobe_ratio:.3f}, the set-up's dot model predicts "
@@ -354,5 +508,6 @@ def calibrate_setup(frames: Any, *, period_um: float, code_bits: int, base: SetU
     if radius > 1.3 * setup.passband_radius_cpp or radius < 0.6 * setup.passband_radius_cpp:
         warnings.append(f"the side band's radius ({radius:.3f} cycles/px) is far from the "
                         f"set-up's NA / lambda ({setup.passband_radius_cpp:.3f}): check the NA")
-    report = CalibrationReport(setup, tuple(results), sources[0], tuple(warnings), figures)
+    report = CalibrationReport(setup, tuple(results), sources[0], tuple(warnings), figures,
+                               astigmatism=astig, spherical=spherical)
     return setup, report

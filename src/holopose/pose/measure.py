@@ -154,8 +154,9 @@ def measure_pose(hologram: Any, setup: SetUp, *, z_method: str = "talbot",
             note = (f"the Talbot Z ({res_t.z_um:.2f} um, sigma {res_t.sigma_z_um:.2f}) and the "
                     f"classical Z ({zc:.2f} um) differ by {abs(zc - res_t.z_um):.2f} um: the "
                     f"Talbot Z is kept (an uncertainty from every lattice order's phase); the "
-                    f"dots are probably not the set-up's dot model (holopose calibrate, "
-                    f"holopose twin)")
+                    f"dots are probably not the set-up's dot model, or the objective has "
+                    f"spherical aberration the set-up lacks (holopose calibrate, holopose "
+                    f"twin)")
         total = res_t.times_ms.get("total", 0.0) + times.get("z", 0.0)
         return replace(res_t, z_check_um=zc, z_note=note,
                        times_ms={**res_t.times_ms, "z_check": times.get("z", 0.0),
