@@ -1,6 +1,8 @@
 """Paper Table 1 on a CUDA GPU: simulate the banks, train TinyGedanken-1, -2 and -4, evaluate.
 
     python benchmarks/gpu_table1.py --out runs/gpu-table1 --epochs 1500,1000,600
+    python benchmarks/gpu_table1.py --out runs/tg1-v2 --archs tinygedanken-1 --epochs 5000 \
+        --alpha-max-rad 3.14159      # tinygedanken-1 again: today's default, alpha anywhere
 
 Everything happens on the card, from nothing but this repository (the device machine has no
 network and no data): the paper-train / paper-val windows (256 x 256, random positions) and the
@@ -52,6 +54,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--test-holograms", type=int, default=600)
     ap.add_argument("--grid", type=int, default=7)
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--alpha-max-rad", type=float, default=None,
+                    help="|alpha| bound of every bank (default the presets' 0.07 rad; pi for "
+                         "the full circle, as a model that serves any angle needs)")
     ap.add_argument("--dry-run", action="store_true", help="CPU, toy sizes: check the script")
     args = ap.parse_args(argv)
 
@@ -97,6 +102,8 @@ def main(argv: list[str] | None = None) -> int:
     def bank(name: str, n: int, crop: int | None) -> str:
         spec = preset(name, crop=crop)
         spec = dataclasses.replace(spec, indices=tuple(int(i) for i in spec.rows[:n]))
+        if args.alpha_max_rad is not None:
+            spec = dataclasses.replace(spec, alpha_max_rad=float(args.alpha_max_rad))
         if crop is not None:
             spec = dataclasses.replace(spec, crop_position="random")
         with stage(f"simulate {name} ({n} holograms)"):

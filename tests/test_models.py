@@ -128,6 +128,8 @@ def test_training_writes_log_checkpoint_model_and_resumes(bank, tmp_path):
                 if r and r[0].isdigit()]) == 4
     meta = json.loads((out / "model.json").read_text())
     assert meta["recipe"]["weight_decay"] == 1e-4 and meta["loss"] == "log-cosh"
+    # the bank's angle bound (the spec's default 0.07 rad), which measure_pose trusts
+    assert meta["alpha_max_rad"] == pytest.approx(0.07)
     with pytest.raises(ValueError, match="holds a 'tinygedanken-1' run"):
         train(smoke_config(bank, out, arch="tinygedanken-2", epochs=5), progress=False)
 

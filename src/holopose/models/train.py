@@ -297,10 +297,27 @@ def _restore_init_from(model: ZModel, ckpt: dict[str, Any]) -> None:
         model.metadata["init_from"] = init_from
 
 
+def _bank_alpha_max_rad(path: str) -> float | None:
+    """|alpha| bound of a simulated HDF5 bank's holograms (None if not a bank that says)."""
+    try:
+        with h5py.File(path, "r") as f:
+            spec = json.loads(f.attrs["spec"])
+    except (OSError, KeyError, ValueError, TypeError):
+        return None
+    if spec.get("alpha_rad") is not None:
+        return abs(float(spec["alpha_rad"]))
+    value = spec.get("alpha_max_rad")
+    return None if value is None else float(value)
+
+
 def _run_metadata(config: TrainConfig, setup: SetUp, *, epochs_completed: int
                   ) -> dict[str, Any]:
-    """What a trained model records of its run (beside the architecture and normalisation)."""
-    return {"setup": setup.to_dict(), "train_data": config.train_data,
+    """What a trained model records of its run (beside the architecture and normalisation);
+    ``alpha_max_rad``, the training bank's angle bound, tells ``measure_pose`` which in-plane
+    angles the model knows."""
+    alpha = _bank_alpha_max_rad(config.train_data) if config.train_data else None
+    return {**({"alpha_max_rad": alpha} if alpha is not None else {}),
+            "setup": setup.to_dict(), "train_data": config.train_data,
             "val_data": config.val_data, "recipe": config.to_dict(),
             "epochs_completed": epochs_completed, "git_commit": git_commit(),
             "loss": "log-cosh", "optimizer": "Adam",
