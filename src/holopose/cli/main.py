@@ -550,12 +550,14 @@ def evaluate(dataset: str, models: tuple[str, ...], out: str | None, limit: int 
               "the Talbot range (about +-180 um).")
 @click.option("--out", required=True, type=click.Path(dir_okay=False),
               help="The calibrated set-up (TOML); its figure goes beside it (.png).")
+@click.option("--no-fit-spherical", is_flag=True, help="Do not fit the spherical aberration "
+              "from the agreement of the Talbot and classical Z (a model-based estimate).")
 @_setup_opt
 @_json_opt
 @_friendly
 def calibrate(frames: tuple[str, ...], period_um: float, code_bits: int,
               background: str | None, z_range_um: str | None, out: str,
-              setup_path: str | None, as_json: bool) -> None:
+              no_fit_spherical: bool, setup_path: str | None, as_json: bool) -> None:
     """Measure a set-up (carrier, pixel, curvature) from real FRAMES of a known megarena, check
     it by decoding, and write it as TOML for every command's --setup. The base set-up
     (--setup, default the reference one) gives the wavelength, NA and camera."""
@@ -567,7 +569,8 @@ def calibrate(frames: tuple[str, ...], period_um: float, code_bits: int,
     bg = read_image(background) if background else None
     zr = _parse_range(z_range_um) if z_range_um else None
     setup, report = calibrate_setup(imgs, period_um=period_um, code_bits=code_bits, base=base,
-                                    background=bg, z_range_um=zr)
+                                    background=bg, z_range_um=zr,
+                                    fit_spherical=not no_fit_spherical)
     path = setup.to_toml(out)
     figure = calibration_figure(imgs[0], report, Path(out).with_suffix(".png"))
     rec = {**report.to_dict(), "out": str(path), "figure": str(figure)}
