@@ -113,3 +113,55 @@ def test_writes_are_atomic(tmp_path, img8, monkeypatch):
         write_image(target, img8 // 2)
     assert target.read_bytes() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.tif"]
+
+
+def test_images_as_users_have_them(tmp_path):
+    """JPEG, RGB (to luminance, BT.601), 16-bit grey PNG (kept), multi-frame GIF, BigTIFF and an
+    RGB TIFF: each read as one grey frame of the right values; a damaged JPEG is refused."""
+    rng = np.random.default_rng(0)
+    grey = rng.integers(0, 256, (40, 56), dtype=np.uint8)
+    Image.fromarray(grey).save(tmp_path / "g.jpg", quality=100)
+    got = read_image(tmp_path / "g.jpg")
+    assert got.shape == grey.shape and np.abs(got.astype(int) - grey).mean() < 3
+    rgb = rng.integers(0, 256, (40, 56, 3), dtype=np.uint8)
+    luma = rgb.astype(float) @ np.array([0.299, 0.587, 0.114])
+    Image.fromarray(rgb).save(tmp_path / "c.png")
+    assert np.abs(read_image(tmp_path / "c.png").astype(float) - luma).max() <= 1.0
+    tifffile.imwrite(tmp_path / "c.tif", rgb, photometric="rgb")
+    assert np.abs(read_image(tmp_path / "c.tif") - luma).max() < 1e-3
+    deep = (rng.integers(0, 4096, (40, 56)) * 16).astype(np.uint16)
+    Image.fromarray(deep).save(tmp_path / "d.png")
+    got16 = read_image(tmp_path / "d.png")
+    assert got16.dtype == np.uint16 and np.array_equal(got16, deep)
+    frames = [Image.fromarray(np.full((20, 30), v, dtype=np.uint8)) for v in (10, 200)]
+    frames[0].save(tmp_path / "m.gif", save_all=True, append_images=frames[1:])
+    stack = read_stack(tmp_path / "m.gif")
+    assert stack.shape == (2, 20, 30) and abs(int(stack[1].mean()) - 200) <= 2
+    assert abs(int(read_image(tmp_path / "m.gif", page=1).mean()) - 200) <= 2
+    with pytest.raises(ValueError, match="page 2 does not exist"):
+        read_image(tmp_path / "m.gif", page=2)
+    tifffile.imwrite(tmp_path / "big.tif", np.stack([deep, deep[::-1]]), bigtiff=True)
+    assert np.array_equal(read_image(tmp_path / "big.tif", page=1), deep[::-1])
+    assert read_stack(tmp_path / "big.tif").shape == (2, 40, 56)
+    (tmp_path / "bad.jpg").write_bytes((tmp_path / "g.jpg").read_bytes()[:200])
+    with pytest.raises(ValueError, match="bad.jpg"):
+        read_image(tmp_path / "bad.jpg")
+
+
+def test_a_jpeg_hologram_end_to_end(tmp_path):
+    """A simulated hologram saved as JPEG (quality 95) goes through `holopose pose`: decoded,
+    X, Y within 5 nm, Z within 0.2 um (at quality 75 the artefacts cost 0.8 um of Z)."""
+    import json
+
+    from click.testing import CliRunner
+
+    import holopose as hp
+    from holopose.cli.main import cli
+    s = hp.SetUp.default().replace(shape=(768, 768))
+    pose = hp.Pose(x_um=30_000.0, y_um=40_000.0, z_um=20.0, alpha_rad=0.4)
+    Image.fromarray(hp.simulate_hologram(s, pose, seed=1)).save(tmp_path / "h.jpg", quality=95)
+    res = CliRunner().invoke(cli, ["pose", str(tmp_path / "h.jpg"), "--json"])
+    assert res.exit_code == 0, res.output
+    rec = json.loads(res.output.strip().splitlines()[-1])
+    assert rec["decoded"] and abs(rec["z_um"] - 20.0) < 0.2
+    assert abs(rec["x_um"] - 30_000.0) < 0.005 and abs(rec["y_um"] - 40_000.0) < 0.005

@@ -34,7 +34,7 @@ from urllib.parse import parse_qsl
 
 import numpy as np
 
-from holopose.io.readers import SUPPORTED_READ, read_image
+from holopose.io.readers import PILLOW_READ, SUPPORTED_READ, read_image, read_stack
 
 __all__ = ["Frame", "FrameSource", "TiffStackSource", "FolderSource", "VideoSource",
            "ArraySource", "SimulatedSource", "CameraSource", "open_source", "natural_key",
@@ -206,8 +206,9 @@ class FolderSource(FrameSource):
     Args:
         path: the folder.
         pattern: glob pattern of the files to take (default all); only files of a type that
-            :func:`holopose.io.read_image` reads are taken (.tif, .tiff, .png, .bmp, .npy,
-            .bin), hidden files (".name") are skipped.
+            :func:`holopose.io.read_image` reads are taken (``holopose.io.readers.
+            SUPPORTED_READ``: TIFF, the Pillow formats, .npy, .bin), hidden files (".name")
+            are skipped.
         fps: frame rate for the timestamps t_s = index / fps, 1/s.
 
     ``len()`` is the number of files; :attr:`paths` lists them in stream order. A file that
@@ -599,7 +600,8 @@ def _buffer_time_s(buffer: Any) -> float | None:
 
 
 # --------------------------------------------------------------------------- open_source
-_ACCEPTED = ("a .tif/.tiff stack, a folder of images, a .npy stack, a video "
+_ACCEPTED = ("a .tif/.tiff stack, a folder of images, a .npy stack, an image (.png, .jpg, "
+             "a .gif, ...), a video "
              f"({'/'.join(VIDEO_SUFFIXES)}), 'sim:lissajous?frames=200&seed=0' or "
              "'camera:PATH.cti'")
 
@@ -636,6 +638,8 @@ def open_source(spec: str | os.PathLike[str], setup: Any = None, **kw: Any) -> F
             - a .tif/.tiff path: :class:`TiffStackSource`;
             - a folder: :class:`FolderSource`;
             - a .npy path: :class:`ArraySource` (memory-mapped);
+            - an image Pillow reads (.png, .jpg, an animated .gif, ...): its frames, in an
+              :class:`ArraySource`;
             - a .mp4/.avi/.mkv/.mov path: :class:`VideoSource`;
             - ``sim:lissajous?frames=200&seed=0`` (also ``fps``, ``noise``, ``realtime``): a
               :class:`SimulatedSource` of :func:`holopose.demo.lissajous_poses` (frames
@@ -687,6 +691,8 @@ def open_source(spec: str | os.PathLike[str], setup: Any = None, **kw: Any) -> F
         return ArraySource(p, **kw)
     if suffix in VIDEO_SUFFIXES:
         return VideoSource(p, **kw)
+    if suffix in PILLOW_READ and p.is_file():
+        return ArraySource(read_stack(p), **kw)   # one image, or every frame of a GIF, ...
     if not p.exists() and not suffix:
         raise ValueError(f"{spec!r} is neither an existing folder nor a known source; expected "
                          f"{_ACCEPTED}")
