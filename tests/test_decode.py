@@ -2,6 +2,7 @@
 pattern and the full circle, polarity, the pose convention, and refusals (never a wrong pose)."""
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -288,3 +289,63 @@ def test_cli_decode_hologram_and_image(tmp_path, frame):
         0, 255, (700, 700)).astype(np.uint8))
     out = runner.invoke(cli, ["decode", str(blank), "--period-um", "9", "--code-bits", "12"])
     assert out.exit_code == 0 and "not decoded" in out.output
+
+
+REAL_140 = (Path(__file__).resolve().parents[2]
+            / "shared/reference/real/megarena_8bits_140um.png")
+
+
+def _tilted_view(pose, beta, gamma, size=768):
+    """A camera image of the target tilted out of plane: the in-focus dot map rendered finely,
+    then foreshortened about the centre pixel by cos(beta) along x and cos(gamma) along y
+    (orthographic projection); the centre pixel's pattern position is the pose's."""
+    from holopose.pattern.render import render_dots
+    fine = 2
+    big = render_dots(SETUP.pattern, pose, shape=(fine * size, fine * size),
+                      pixel_um=SETUP.pixel_um / fine, centre_px=(fine * size // 2,
+                                                                 fine * size // 2))
+    v, u = torch.meshgrid(torch.arange(size, dtype=torch.float64) - size // 2,
+                          torch.arange(size, dtype=torch.float64) - size // 2, indexing="ij")
+    # camera pixel (u, v) sees the target point (u / cos beta, v / cos gamma)
+    su, sv = fine * u / math.cos(beta), fine * v / math.cos(gamma)
+    n = fine * size
+    grid = torch.stack([(su + n // 2) / (n - 1) * 2 - 1, (sv + n // 2) / (n - 1) * 2 - 1], -1)
+    img = torch.nn.functional.grid_sample(big[None, None].double(), grid[None], mode="bilinear",
+                                          align_corners=True)[0, 0]
+    return (1.0 - 0.7 * img).float()
+
+
+@pytest.mark.parametrize("beta, gamma, alpha", [(0.15, 0.0, 0.6), (0.18, -0.05, 2.3),
+                                                (0.0, 0.2, -1.0)])
+def test_tilted_views_decode_when_allowed_and_are_refused_otherwise(beta, gamma, alpha):
+    """A view foreshortened by a tilt (an affine lattice) is refused as not square by default
+    and decoded with max_tilt_rad: the centre's absolute position right to 0.1 um."""
+    pose = Pose(x_um=41_234.5, y_um=23_456.7, alpha_rad=alpha)
+    img = _tilted_view(pose, beta, gamma)
+    plain = decode_pattern(img, period_um=P, code_bits=N)
+    assert not plain.decoded and "square lattice" in plain.reason
+    res = decode_pattern(img, period_um=P, code_bits=N, max_tilt_rad=0.25)
+    assert res.decoded, res.reason
+    assert abs(res.x_um - pose.x_um) < 0.1 and abs(res.y_um - pose.y_um) < 0.1
+    assert abs(wrap(res.alpha_rad - alpha)) < 0.05
+
+
+def test_a_lattice_no_tilt_can_give_is_refused_even_when_tilts_are_allowed():
+    pose = Pose(x_um=41_234.5, y_um=23_456.7, alpha_rad=0.3)
+    res = decode_pattern(_tilted_view(pose, 0.6, 0.0), period_um=P, code_bits=N,
+                         max_tilt_rad=0.25)
+    assert not res.decoded and "a tilt of up to 0.25 rad" in res.reason
+
+
+@pytest.mark.skipif(not REAL_140.exists(), reason="the shared real images are not beside the clone")
+def test_the_real_140um_camera_image_decodes_as_the_vernier_library_reads_it():
+    """The real 8-bit, 140 um megarena seen slightly out of plane (reference/real/README: GPL,
+    read from shared/, never copied): the Vernier library reads X, Y = 55420.94, 56188.88 um,
+    alpha -1.56755 rad. holopose, with tilts allowed, agrees within 1.5 um (0.011 period)."""
+    from holopose.io import read_image
+    img = read_image(REAL_140).astype(np.float32)
+    assert not decode_pattern(img, period_um=140.0, code_bits=8).decoded
+    res = decode_pattern(img, period_um=140.0, code_bits=8, max_tilt_rad=0.25)
+    assert res.decoded, res.reason
+    assert abs(res.x_um - 55420.94) < 1.5 and abs(res.y_um - 56188.88) < 1.5
+    assert abs(wrap(res.alpha_rad + 1.56755)) < 0.02

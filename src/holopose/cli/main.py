@@ -364,12 +364,15 @@ def focus(file: str, method: str, crops: int | None, seed: int | None, z_range: 
 @click.option("--learned", default=None, metavar="MODEL", help="FILE is a hologram: read it "
               "with a learned-XY model (e.g. xynet-2) instead of reconstructing it.")
 @click.option("--page", type=int, default=0, show_default=True)
+@click.option("--max-tilt-rad", type=float, default=0.0, show_default=True,
+              help="Accept the affine lattice of a target tilted out of plane by up to this "
+                   "(0: square lattices only; a camera image of a tilted target needs it).")
 @_setup_opt
 @_json_opt
 @_friendly
 def decode(file: str, z_um: float | None, period_um: float | None, code_bits: int | None,
            pixel_um: float | None, detect_carrier: bool, learned: str | None, page: int,
-           setup_path: str | None, as_json: bool) -> None:
+           max_tilt_rad: float, setup_path: str | None, as_json: bool) -> None:
     """Absolute X, Y and alpha of the megarena pattern in FILE.
 
     FILE: a hologram (with --z-um, or --learned MODEL), an in-focus image, or a complex field
@@ -419,7 +422,8 @@ def decode(file: str, z_um: float | None, period_um: float | None, code_bits: in
         if pixel_um is None:
             pixel_um = setup.pixel_um
     res = decode_pattern(data, period_um=period_um or setup.pattern.period_um,
-                         code_bits=code_bits or setup.pattern.code_bits, pixel_um=pixel_um)
+                         code_bits=code_bits or setup.pattern.code_bits, pixel_um=pixel_um,
+                         max_tilt_rad=max_tilt_rad)
     rec = res.to_dict()
     rec.pop("details", None)
     rec["time_ms"] = (time.perf_counter() - t0) * 1e3

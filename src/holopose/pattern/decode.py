@@ -257,7 +257,8 @@ def _parabolic(m: torch.Tensor, r: int, c: int) -> tuple[float, float]:
 
 def measure_lattice(image: torch.Tensor, *, min_period_px: float = 4.0,
                     max_period_px: float = 40.0, min_strength: float = 12.0,
-                    refinements: int = 2, diagonals: bool = True) -> Lattice:
+                    refinements: int = 2, diagonals: bool = True,
+                    max_tilt_rad: float = 0.0) -> Lattice:
     """The two fundamental lobes of a contrast image (see :func:`contrast_image`).
 
     Args:
@@ -268,6 +269,10 @@ def measure_lattice(image: torch.Tensor, *, min_period_px: float = 4.0,
         refinements: refits of each lobe with the pass band re-centred on the last estimate.
         diagonals: also fit the combined lobes m g1 + n g2 (diagonals, second harmonics) and
             combine them with the fundamentals.
+        max_tilt_rad: the out-of-plane tilt the lattice may show: the two lobes' lengths may
+            then differ by up to 1 / cos(max_tilt) - 1 and their angle depart from 90 deg by
+            up to max_tilt^2 / 2 (a tilt about an axis between the lattice axes), each plus
+            the square lattice's tolerance (1 % and 0.5 deg). 0: a square lattice only.
     """
     h, w = image.shape
     win = _hann(h)[:, None] * _hann(w)[None, :]
@@ -319,11 +324,16 @@ def measure_lattice(image: torch.Tensor, *, min_period_px: float = 4.0,
     (g1, c1_, rms1, pow1, sp1, ss1), (g2, c2_, rms2, pow2, sp2, ss2) = lobes
     n1, n2 = math.hypot(*g1), math.hypot(*g2)
     cos12 = (g1[0] * g2[0] + g1[1] * g2[1]) / (n1 * n2)
-    if abs(n1 / n2 - 1) > 0.01 or abs(cos12) > math.sin(math.radians(0.5)):
+    aspect_tol = 0.01 + (1 / math.cos(max_tilt_rad) - 1 if max_tilt_rad else 0.0)
+    skew_tol = math.radians(0.5) + 0.5 * max_tilt_rad ** 2
+    if abs(max(n1, n2) / min(n1, n2) - 1) > aspect_tol or abs(cos12) > math.sin(skew_tol):
+        what = ("a square lattice" if not max_tilt_rad else
+                f"a lattice a tilt of up to {max_tilt_rad:g} rad can give")
         return Lattice(False, strength=strengths,
-                       reason=f"the two spectral lobes do not form a square lattice (periods "
+                       reason=f"the two spectral lobes do not form {what} (periods "
                               f"{1 / n1:.2f} and {1 / n2:.2f} px, "
-                              f"{math.degrees(math.acos(max(-1, min(1, cos12)))):.1f} deg apart)")
+                              f"{math.degrees(math.acos(max(-1, min(1, cos12)))):.1f} deg apart)"
+                              + ("" if max_tilt_rad else "; a tilted view needs max_tilt_rad"))
     if g1[0] * g2[1] - g1[1] * g2[0] < 0:
         g2, c2_ = (-g2[0], -g2[1]), -c2_
     if diagonals:
@@ -789,8 +799,9 @@ def decode_pattern(image_or_field: Any, *, period_um: float, code_bits: int,
                    pixel_um: float | None = None, min_bits: int | None = None,
                    min_margin: float = 0.75, max_mismatches: int = 1,
                    min_cell_margin: float = 0.15, pixel_tolerance: float = 0.03,
-                   max_sigma_um: float = 0.02, max_saturated: float | None = 0.05,
-                   max_p_wrong: float = 1e-3, lattice: Lattice | None = None) -> PatternPose:
+                   max_sigma_um: float | None = None, max_saturated: float | None = 0.05,
+                   max_p_wrong: float = 1e-3, lattice: Lattice | None = None,
+                   max_tilt_rad: float = 0.0) -> PatternPose:
     """Absolute in-plane pose of the megarena pattern in an in-focus image or complex field.
 
     Args:
@@ -808,7 +819,8 @@ def decode_pattern(image_or_field: Any, *, period_um: float, code_bits: int,
             position, per axis.
         min_cell_margin: margin needed between the best and second-best residue-cell fits.
         max_sigma_um: largest 1-sigma uncertainty of the fine position (from the phase fits)
-            accepted, um.
+            accepted, um (default 0.02 um per 9 um of period: 20 nm on the reference target,
+            0.31 um on a 140 um one).
         max_p_wrong: largest probability of a wrong code position accepted on each axis, from
             a bit model fitted to the view's own soft bits with outliers (see ``_p_wrong``).
         max_saturated: largest fraction of pixels at the image's maximum value accepted (a
@@ -818,6 +830,11 @@ def decode_pattern(image_or_field: Any, *, period_um: float, code_bits: int,
             from :class:`holopose.pattern.lobes.LobeMeter`, scaled to this image's pixels):
             the spectral fit is skipped and only the code is read. Its phases may be known
             modulo pi only: both dot polarities are tried anyway.
+        max_tilt_rad: accept the affine lattice of a target tilted out of plane by up to this
+            (see :func:`measure_lattice`); 0 (the default) accepts square lattices only. The
+            position is read in the pattern's own frame (the lattice phases and the code), so
+            it holds for the affine lattice; alpha is the mean direction of the two axes. Not
+            yet checked by the stress test: opt in.
 
     The default thresholds were chosen on a calibration run of ``benchmarks/xy_stress.py``
     (seed 1, 700 views) and checked on a different seed; see the README.
@@ -856,7 +873,8 @@ def decode_pattern(image_or_field: Any, *, period_um: float, code_bits: int,
         return refuse(f"the image ({h} x {w} px) is smaller than the minimum view of "
                       f"3(N+1) = {min_view} periods at the smallest period of 4 px")
     if lattice is None:
-        lat = measure_lattice(img, max_period_px=min(40.0, min(h, w) / 4))
+        lat = measure_lattice(img, max_period_px=min(40.0, min(h, w) / 4),
+                              max_tilt_rad=max_tilt_rad)
     elif isinstance(lattice, Lattice):
         lat = lattice
     else:
@@ -973,6 +991,8 @@ def decode_pattern(image_or_field: Any, *, period_um: float, code_bits: int,
     if not (0 <= i_x < length and 0 <= i_y < length):
         return refuse("the decoded position lies outside the pattern", pixel=measured_pixel,
                       period=period_px, bits=bits_read, margin=margin, fine=fine)
+    if max_sigma_um is None:
+        max_sigma_um = 0.02 * period_um / 9.0
     if max(sigma_um) > max_sigma_um:
         return refuse(f"the fine position is poorly measured (1-sigma {max(sigma_um) * 1e3:.0f}"
                       f" nm > {max_sigma_um * 1e3:.0f} nm): too little of the pattern is seen "
