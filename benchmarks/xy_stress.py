@@ -4,6 +4,8 @@ noisy complex fields, blank frames). Counts right decodes, refusals and -- the f
 never happen -- wrong positions reported as decoded.
 
     python benchmarks/xy_stress.py --views 2000 --seed 2 --out runs/xy-stress.csv
+    python benchmarks/xy_stress.py --views 400 --seed 3 --tilted --max-tilt-rad 0.25 \
+        --out runs/xy-stress-tilted.csv     # with tilted views, decoded with tilts allowed
 
 ``--calibrate`` decodes with every refusal threshold off (min_margin 0, min_bits 0) and writes
 each view's margins, so that thresholds can be chosen on a calibration seed and then checked on
@@ -28,6 +30,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--calibrate", action="store_true")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--summary-only", action="store_true", help="Summarise an existing CSV.")
+    ap.add_argument("--max-tilt-rad", type=float, default=0.0,
+                    help="decode with this max_tilt_rad (0: square lattices only)")
+    ap.add_argument("--tilted", action="store_true",
+                    help="add foreshortened views (targets tilted by up to 0.2 rad) to the kinds")
     args = ap.parse_args(argv)
     if args.summary_only:
         print_tables(args.out)
@@ -35,7 +41,7 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(args.threads)
     from holopose.optics.setup import SetUp
     from holopose.pattern.decode import decode_pattern
-    from holopose.simulate.views import random_views
+    from holopose.simulate.views import DEGRADATIONS, TILTED, random_views
     from tqdm.auto import tqdm
 
     setup = SetUp.default()
@@ -46,9 +52,13 @@ def main(argv: list[str] | None = None) -> int:
               "cell_margin", "polarity_margin", "mismatches", "err_x_nm", "err_y_nm",
               "err_alpha_urad", "sigma_x_nm", "sigma_y_nm", "sigma_alpha_urad", "seconds",
               "params"]
+    if args.max_tilt_rad:
+        kw["max_tilt_rad"] = args.max_tilt_rad
+    kinds = DEGRADATIONS + ((TILTED,) if args.tilted else ())
     fh, writer, done = open_log(args.out, fields, f"xy_stress seed={args.seed} "
-                                f"calibrate={args.calibrate} units: nm, urad, s")
-    gen = random_views(setup, args.views, seed=args.seed, start=done)
+                                f"calibrate={args.calibrate} max_tilt_rad={args.max_tilt_rad} "
+                                f"tilted={args.tilted} units: nm, urad, s")
+    gen = random_views(setup, args.views, seed=args.seed, start=done, kinds=kinds)
     for k, view in enumerate(tqdm(gen, total=args.views, initial=done, unit="view"), done):
         r = decode_pattern(view.data, period_um=p, code_bits=bits, **kw)
         t = view.truth

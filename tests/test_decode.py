@@ -296,23 +296,13 @@ REAL_140 = (Path(__file__).resolve().parents[2]
 
 
 def _tilted_view(pose, beta, gamma, size=768):
-    """A camera image of the target tilted out of plane: the in-focus dot map rendered finely,
-    then foreshortened about the centre pixel by cos(beta) along x and cos(gamma) along y
-    (orthographic projection); the centre pixel's pattern position is the pose's."""
-    from holopose.pattern.render import render_dots
-    fine = 2
-    big = render_dots(SETUP.pattern, pose, shape=(fine * size, fine * size),
-                      pixel_um=SETUP.pixel_um / fine, centre_px=(fine * size // 2,
-                                                                 fine * size // 2))
-    v, u = torch.meshgrid(torch.arange(size, dtype=torch.float64) - size // 2,
-                          torch.arange(size, dtype=torch.float64) - size // 2, indexing="ij")
-    # camera pixel (u, v) sees the target point (u / cos beta, v / cos gamma)
-    su, sv = fine * u / math.cos(beta), fine * v / math.cos(gamma)
-    n = fine * size
-    grid = torch.stack([(su + n // 2) / (n - 1) * 2 - 1, (sv + n // 2) / (n - 1) * 2 - 1], -1)
-    img = torch.nn.functional.grid_sample(big[None, None].double(), grid[None], mode="bilinear",
-                                          align_corners=True)[0, 0]
-    return (1.0 - 0.7 * img).float()
+    """A camera image of the target tilted out of plane (``simulate.views.foreshorten`` of the
+    in-focus field of a 1024 px frame about its centre): the centre pixel's pattern position
+    is the pose's."""
+    from holopose.simulate.hologram import infocus_field
+    from holopose.simulate.views import foreshorten
+    u = infocus_field(SETUP, pose).numpy()
+    return np.abs(foreshorten(u, (512, 512), size, beta, gamma)) ** 2
 
 
 @pytest.mark.parametrize("beta, gamma, alpha", [(0.15, 0.0, 0.6), (0.18, -0.05, 2.3),

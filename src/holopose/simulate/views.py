@@ -18,11 +18,35 @@ from holopose.optics.setup import SetUp
 from holopose.pattern.frame import Pose, camera_to_pattern
 from holopose.simulate.hologram import infocus_field
 
-__all__ = ["View", "DEGRADATIONS", "truth_for_window", "render_view", "degrade", "random_views",
-           "view_at"]
+__all__ = ["View", "DEGRADATIONS", "TILTED", "truth_for_window", "render_view", "degrade",
+           "random_views", "view_at", "foreshorten"]
 
 #: Kinds of views :func:`random_views` draws.
 DEGRADATIONS = ("clean", "noisy", "defocus", "occluded", "small", "field", "blank")
+#: A kind :func:`random_views` also draws when asked (``kinds=DEGRADATIONS + (TILTED,)``): the
+#: target tilted out of plane by up to :data:`TILT_MAX_RAD` about each camera axis, seen as a
+#: camera image (foreshortened, an affine lattice).
+TILTED = "tilted"
+TILT_MAX_RAD = 0.2
+
+
+def foreshorten(field_np: np.ndarray, centre: tuple[int, int], size: int, beta: float,
+                gamma: float) -> np.ndarray:
+    """A size x size window of an in-focus field whose target is tilted by beta (about the
+    camera's y axis) and gamma (about x), seen orthographically: camera pixel (du, dv) from the
+    window's centre pixel (W/2, H/2) sees the target point (du / cos beta, dv / cos gamma), so
+    the centre pixel's pattern position is the untilted one's. ``centre`` is that pixel in
+    ``field_np`` (row, col); bilinear on the band-limited field."""
+    h, w = field_np.shape
+    v, u = np.mgrid[0:size, 0:size].astype(np.float64)
+    x = centre[1] + (u - size // 2) / math.cos(beta)
+    y = centre[0] + (v - size // 2) / math.cos(gamma)
+    if x.min() < 0 or y.min() < 0 or x.max() > w - 1 or y.max() > h - 1:
+        raise ValueError("the foreshortened window leaves the field")
+    grid = torch.from_numpy(np.stack([2 * x / (w - 1) - 1, 2 * y / (h - 1) - 1], -1))[None]
+    src = torch.from_numpy(np.stack([field_np.real, field_np.imag]).astype(np.float64))[None]
+    out = torch.nn.functional.grid_sample(src, grid, mode="bilinear", align_corners=True)[0]
+    return (out[0] + 1j * out[1]).numpy().astype(np.complex64)
 
 
 @dataclass
@@ -132,10 +156,23 @@ def random_views(setup: SetUp, n: int, *, seed: int, kinds: tuple[str, ...] = DE
             rng = np.random.default_rng([seed, k, 1])
             kind = kinds[k % len(kinds)]
             size = int(rng.choice(small_sizes if kind == "small" else sizes))
-            r0, c0 = (int(rng.integers(0, full - size + 1)) for _ in range(2))
+            if kind == TILTED:
+                # the foreshortened window reaches 1 / cos(TILT_MAX_RAD) further out
+                size = min(size, int(full / 1.03) // 2 * 2)
+                reach = int(math.ceil(0.5 * size / math.cos(TILT_MAX_RAD))) + 1
+                r0, c0 = (int(rng.integers(reach, full - reach + 1)) - size // 2
+                          for _ in range(2))
+                beta, gamma = (float(rng.uniform(-TILT_MAX_RAD, TILT_MAX_RAD))
+                               for _ in range(2))
+                data = foreshorten(u, (r0 + size // 2, c0 + size // 2), size, beta, gamma)
+            else:
+                r0, c0 = (int(rng.integers(0, full - size + 1)) for _ in range(2))
+                data = u[r0:r0 + size, c0:c0 + size].copy()
             truth = truth_for_window(frame, pose, (r0, c0, size, size))
-            view = degrade(frame, u[r0:r0 + size, c0:c0 + size].copy(), truth,
-                           "clean" if kind == "small" else kind, rng=rng)
+            view = degrade(frame, data, truth,
+                           "clean" if kind in ("small", TILTED) else kind, rng=rng)
+            if kind == TILTED:
+                view.params.update(beta_rad=beta, gamma_rad=gamma)
             view.kind = kind
             view.params["window"] = [r0, c0]
             view.params["index"] = k
