@@ -318,6 +318,11 @@ def test_tilted_views_decode_when_allowed_and_are_refused_otherwise(beta, gamma,
     assert res.decoded, res.reason
     assert abs(res.x_um - pose.x_um) < 0.1 and abs(res.y_um - pose.y_um) < 0.1
     assert abs(wrap(res.alpha_rad - alpha)) < 0.05
+    # the tilt from the lattice's distortion, up to the mirror (beta, gamma) -> (-beta, -gamma)
+    tilt = res.details["tilt"]
+    sign = 1.0 if beta > 0 or (beta == 0 and gamma > 0) else -1.0
+    assert abs(tilt["beta_rad"] - sign * beta) < 0.01
+    assert abs(tilt["gamma_rad"] - sign * gamma) < 0.01
 
 
 def test_a_lattice_no_tilt_can_give_is_refused_even_when_tilts_are_allowed():
@@ -339,3 +344,6 @@ def test_the_real_140um_camera_image_decodes_as_the_vernier_library_reads_it():
     assert res.decoded, res.reason
     assert abs(res.x_um - 55420.94) < 1.5 and abs(res.y_um - 56188.88) < 1.5
     assert abs(wrap(res.alpha_rad + 1.56755)) < 0.02
+    # the tilt from the lattice's distortion: the same magnitude as Vernier's 3-D option
+    # (beta, gamma = -0.1780, +0.1248 rad in its own axis convention)
+    assert abs(res.details["tilt"]["tilt_rad"] - math.hypot(0.1780, 0.1248)) < 0.01

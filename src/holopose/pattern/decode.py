@@ -35,7 +35,8 @@ import torch
 
 from holopose.pattern.code import code_stream, sites_per_axis, LFSR_TAPS
 
-__all__ = ["Lattice", "PatternPose", "measure_lattice", "decode_pattern", "contrast_image"]
+__all__ = ["Lattice", "PatternPose", "measure_lattice", "decode_pattern", "contrast_image",
+           "lattice_tilt"]
 
 #: Expected dot presence by (row residue, column residue) mod 3, with 1/2 for a coding residue
 #: (a code bit of unknown value).
@@ -343,6 +344,31 @@ def measure_lattice(image: torch.Tensor, *, min_period_px: float = 4.0,
     sigma_angle = tuple(ss / (2 * math.pi * math.hypot(*g)) for ss, g in ((ss1, g1), (ss2, g2)))
     return Lattice(True, (g1, g2), (_wrap(c1_), _wrap(c2_)), strengths, (rms1, rms2),
                    sigma_phase=(sp1, sp2), sigma_angle=sigma_angle)
+
+
+def lattice_tilt(gx: Any, gy: Any) -> dict[str, float]:
+    """The out-of-plane tilt that an affine lattice shows, up to its mirror.
+
+    ``gx``, ``gy``: the lattice frequency vectors of pattern x and y (cycles/px, (along
+    columns, along rows)). For a target surface z = x tan(beta) + y tan(gamma) seen
+    orthographically, a camera displacement d spans |d|^2 + (t . d)^2 on the target,
+    t = (tan beta, tan gamma); the lattice gives that metric up to the pixel's scale,
+    G^T G = s^2 (I + t t^T) with G = [gx; gy]. Its eigenvalues give |t|^2 = l2 / l1 - 1, its
+    second eigenvector t's direction, but not t's sign: (beta, gamma) and (-beta, -gamma) give
+    the same image (the mirror ambiguity of an orthographic view; a hologram's phase ramp
+    resolves it).
+
+    Returns tilt_rad (atan |t|), beta_rad and gamma_rad (for the sign with beta >= 0) and
+    aspect (sqrt(l2 / l1)).
+    """
+    g = np.array([gx, gy], dtype=np.float64)
+    lam, vec = np.linalg.eigh(g.T @ g)
+    ratio = max(float(lam[1] / lam[0]), 1.0)
+    t = math.sqrt(ratio - 1.0) * vec[:, 1]
+    if t[0] < 0 or (t[0] == 0 and t[1] < 0):
+        t = -t
+    return {"tilt_rad": math.atan(math.hypot(*t)), "beta_rad": math.atan(t[0]),
+            "gamma_rad": math.atan(t[1]), "aspect": math.sqrt(ratio)}
 
 
 def _wrap(p: float) -> float:
@@ -959,6 +985,7 @@ def decode_pattern(image_or_field: Any, *, period_um: float, code_bits: int,
     ax_ = math.atan2(gx[1], gx[0])
     ay_ = math.atan2(gy[1], gy[0]) - math.pi / 2
     alpha = math.remainder(ax_ + 0.5 * math.remainder(ay_ - ax_, 2 * math.pi), 2 * math.pi)
+    details["tilt"] = lattice_tilt(gx, gy)
     fine = (period_um * cx / (2 * math.pi), period_um * cy / (2 * math.pi))
     sigma_um = (period_um * lat.sigma_phase[ax_x] / (2 * math.pi),
                 period_um * lat.sigma_phase[ax_y] / (2 * math.pi))

@@ -32,15 +32,25 @@ TILT_MAX_RAD = 0.2
 
 def foreshorten(field_np: np.ndarray, centre: tuple[int, int], size: int, beta: float,
                 gamma: float) -> np.ndarray:
-    """A size x size window of an in-focus field whose target is tilted by beta (about the
-    camera's y axis) and gamma (about x), seen orthographically: camera pixel (du, dv) from the
-    window's centre pixel (W/2, H/2) sees the target point (du / cos beta, dv / cos gamma), so
-    the centre pixel's pattern position is the untilted one's. ``centre`` is that pixel in
-    ``field_np`` (row, col); bilinear on the band-limited field."""
+    """A size x size window of an in-focus field whose target is tilted out of plane, seen
+    orthographically by the camera.
+
+    The surface is z = x tan(beta) + y tan(gamma) (the pose convention's tilts, x along
+    columns, y along rows). A camera displacement d then spans the in-plane length
+    |d|^2 + (t . d)^2 on the target, t = (tan beta, tan gamma): the camera pixel d from the
+    window's centre pixel (W/2, H/2) sees the target point M d, M = I + (sqrt(1 + |t|^2) - 1)
+    t t^T / |t|^2 (the symmetric root of I + t t^T). The centre pixel's pattern position is the
+    untilted one's. ``centre`` is that pixel in ``field_np`` (row, col); bilinear on the
+    band-limited field."""
     h, w = field_np.shape
     v, u = np.mgrid[0:size, 0:size].astype(np.float64)
-    x = centre[1] + (u - size // 2) / math.cos(beta)
-    y = centre[0] + (v - size // 2) / math.cos(gamma)
+    du, dv = u - size // 2, v - size // 2
+    t = np.array([math.tan(beta), math.tan(gamma)])
+    n2 = float(t @ t)
+    k = (math.sqrt(1 + n2) - 1) / n2 if n2 > 0 else 0.0
+    proj = t[0] * du + t[1] * dv
+    x = centre[1] + du + k * t[0] * proj
+    y = centre[0] + dv + k * t[1] * proj
     if x.min() < 0 or y.min() < 0 or x.max() > w - 1 or y.max() > h - 1:
         raise ValueError("the foreshortened window leaves the field")
     grid = torch.from_numpy(np.stack([2 * x / (w - 1) - 1, 2 * y / (h - 1) - 1], -1))[None]
@@ -157,9 +167,10 @@ def random_views(setup: SetUp, n: int, *, seed: int, kinds: tuple[str, ...] = DE
             kind = kinds[k % len(kinds)]
             size = int(rng.choice(small_sizes if kind == "small" else sizes))
             if kind == TILTED:
-                # the foreshortened window reaches 1 / cos(TILT_MAX_RAD) further out
-                size = min(size, int(full / 1.03) // 2 * 2)
-                reach = int(math.ceil(0.5 * size / math.cos(TILT_MAX_RAD))) + 1
+                # the foreshortened window reaches further out (see foreshorten)
+                stretch = math.sqrt(1 + 2 * math.tan(TILT_MAX_RAD) ** 2)   # M's largest
+                size = min(size, int((full - 4) / stretch) // 2 * 2)
+                reach = int(math.ceil(0.5 * size * stretch)) + 1
                 r0, c0 = (int(rng.integers(reach, full - reach + 1)) - size // 2
                           for _ in range(2))
                 beta, gamma = (float(rng.uniform(-TILT_MAX_RAD, TILT_MAX_RAD))
