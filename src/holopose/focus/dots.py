@@ -24,7 +24,8 @@ import torch
 
 from holopose.optics.field import Field
 from holopose.optics.setup import PatternSpec, SetUp
-from holopose.pattern.render import dot_spectrum
+from holopose.pattern.decode import log_parabola_offset
+from holopose.pattern.render import dot_phase, dot_spectrum
 
 __all__ = ["dot_phase_varies", "flatten_dot_phase"]
 
@@ -37,12 +38,10 @@ def dot_phase_varies(pattern: PatternSpec, wavelength_um: float, reflection: boo
     n = np.arange(-4, 5, dtype=np.float64)
     fx, fy = np.meshgrid(n / pattern.period_um, n / pattern.period_um)
     spec = dot_spectrum(pattern, wavelength_um, fx, fy, reflection).ravel()
-    ref = dot_spectrum(pattern, wavelength_um, np.array(0.0), np.array(0.0), reflection)
     strong = np.abs(spec) > 1e-3 * np.abs(spec).max()
-    if not strong.any() or abs(ref) == 0:
+    if not strong.any():
         return False
-    # A sign change is a phase of pi, which a real dot map has too: compare 2 arg.
-    twice = np.angle((spec[strong] / ref) ** 2)
+    twice = 2 * dot_phase(pattern, wavelength_um, fx, fy, reflection).ravel()[strong]
     return bool(np.abs(twice).max() > tol_rad)
 
 
@@ -52,12 +51,9 @@ def _peak(mag: torch.Tensor, mask: torch.Tensor, pitch: tuple[float, float]
     magnitudes of its neighbours (cycles/um; ``pitch``: one bin along x and y)."""
     h, w = mag.shape
     r, c = divmod(int(torch.argmax(torch.where(mask, mag, torch.zeros_like(mag)))), w)
-    out = []
-    for trio, n in ((mag[r, [(c - 1) % w, c, (c + 1) % w]], c),
-                    (mag[[(r - 1) % h, r, (r + 1) % h], c], r)):
-        la, lb, lc = (math.log(max(float(t), 1e-300)) for t in trio)
-        den = la - 2 * lb + lc
-        out.append(float(np.clip(0.5 * (la - lc) / den, -0.5, 0.5)) if den < 0 else 0.0)
+    out = [log_parabola_offset(*(float(t) for t in trio))
+           for trio in (mag[r, [(c - 1) % w, c, (c + 1) % w]],
+                        mag[[(r - 1) % h, r, (r + 1) % h], c])]
     fx = (c if c <= w // 2 else c - w) + out[0]
     fy = (r if r <= h // 2 else r - h) + out[1]
     return fx * pitch[0], fy * pitch[1]
@@ -132,12 +128,7 @@ def flatten_dot_phase(field: Field, setup: SetUp) -> Field:
     ca, sa = math.cos(angle), math.sin(angle)
     px = (ca * dx + sa * dy) * scale
     py = (-sa * dx + ca * dy) * scale
-    dspec = dot_spectrum(pattern, setup.wavelength_um, px, py, setup.reflection)
-    ref = dot_spectrum(pattern, setup.wavelength_um, np.array(0.0), np.array(0.0),
-                       setup.reflection)
-    # The phase relative to the DC's, folded so that a sign change (a real factor) is kept.
-    rel = dspec / ref
-    phase = 0.5 * np.angle(rel ** 2)
+    phase = dot_phase(pattern, setup.wavelength_um, px, py, setup.reflection)
     filt = torch.polar(torch.ones(h, w, dtype=torch.float64),
                        torch.from_numpy(-phase)).to(spec.dtype)
     return field.with_values(torch.fft.ifft2(spec * filt).to(values.dtype))

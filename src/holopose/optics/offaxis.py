@@ -228,9 +228,7 @@ def detect_carrier(hologram: Any, setup: SetUp | None = None, *, min_ratio: floa
     if setup is not None and setup.curvature_per_um:
         # A curved reference spreads the carrier over a disc whose highest bin is not its
         # centre: refine on the frame times exp(-i psi), where the side band is flat again.
-        bend = curvature_phase((h, w), setup.pixel_um, setup.wavelength_um,
-                               setup.curvature_per_um, device=img.device)
-        img = img * torch.polar(torch.ones_like(bend), -bend)
+        img = remove_curvature(img.to(torch.complex128), setup.pixel_um, setup)
         spans = ((6.0, 25),) + spans
     for half_span, n in spans:
         offs_x = torch.linspace(-half_span, half_span, n, dtype=torch.float64) / w

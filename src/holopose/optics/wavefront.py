@@ -12,8 +12,22 @@ import torch
 
 from holopose.optics.setup import Aberrations, SetUp
 
-__all__ = ["curvature_phase", "curvature_centre", "pupil_phase", "remove_curvature",
-           "remove_aberrations"]
+__all__ = ["curvature_phase", "curvature_phase_parts", "curvature_centre", "pupil_phase",
+           "pupil_phase_grid", "remove_curvature", "remove_aberrations"]
+
+
+def curvature_phase_parts(shape: tuple[int, int], pixel_um: float, wavelength_um: float,
+                          curvature_per_um: float, *,
+                          centre_px: tuple[float, float] | None = None, device: Any = None
+                          ) -> tuple[torch.Tensor, torch.Tensor]:
+    """The two separable parts (psi_y (H,), psi_x (W,)) of :func:`curvature_phase`, float64
+    rad: psi = psi_y[:, None] + psi_x[None, :] (a DFT can take each into its own kernel)."""
+    h, w = shape
+    crow, ccol = (h // 2, w // 2) if centre_px is None else centre_px
+    y = (torch.arange(h, dtype=torch.float64, device=device) - crow) * pixel_um
+    x = (torch.arange(w, dtype=torch.float64, device=device) - ccol) * pixel_um
+    k = math.pi * curvature_per_um / wavelength_um
+    return k * y ** 2, k * x ** 2
 
 
 def curvature_phase(shape: tuple[int, int], pixel_um: float, wavelength_um: float,
@@ -24,11 +38,9 @@ def curvature_phase(shape: tuple[int, int], pixel_um: float, wavelength_um: floa
     x, y are object-space um from ``centre_px`` (row, col), default the centre pixel
     (H // 2, W // 2).
     """
-    h, w = shape
-    crow, ccol = (h // 2, w // 2) if centre_px is None else centre_px
-    y = (torch.arange(h, dtype=torch.float64, device=device) - crow) * pixel_um
-    x = (torch.arange(w, dtype=torch.float64, device=device) - ccol) * pixel_um
-    return (math.pi * curvature_per_um / wavelength_um) * (y[:, None] ** 2 + x[None, :] ** 2)
+    psi_y, psi_x = curvature_phase_parts(shape, pixel_um, wavelength_um, curvature_per_um,
+                                         centre_px=centre_px, device=device)
+    return psi_y[:, None] + psi_x[None, :]
 
 
 def pupil_phase(fx_cpum: torch.Tensor, fy_cpum: torch.Tensor, aberrations: Aberrations,
@@ -53,12 +65,14 @@ def pupil_phase(fx_cpum: torch.Tensor, fy_cpum: torch.Tensor, aberrations: Aberr
     return out
 
 
-def _grid_frequencies(shape: tuple[int, int], pixel_um: float, device: Any
-                      ) -> tuple[torch.Tensor, torch.Tensor]:
+def pupil_phase_grid(shape: tuple[int, int], pixel_um: float, setup: SetUp,
+                     device: Any = None) -> torch.Tensor:
+    """The set-up's pupil phase on the FFT frequencies of an (H, W) grid of ``pixel_um``
+    (DC at [0, 0], the optical axis), float64 rad."""
     h, w = shape
     fy = torch.fft.fftfreq(h, d=pixel_um, dtype=torch.float64, device=device).reshape(-1, 1)
     fx = torch.fft.fftfreq(w, d=pixel_um, dtype=torch.float64, device=device).reshape(1, -1)
-    return fx, fy
+    return pupil_phase(fx, fy, setup.aberrations, setup.na, setup.wavelength_um)
 
 
 def curvature_centre(setup: SetUp, shape: tuple[int, int],
@@ -95,7 +109,6 @@ def remove_aberrations(values: torch.Tensor, pixel_um: float, setup: SetUp) -> t
     axis (a demodulated field). A no-op for an ideal objective."""
     if not setup.aberrations.any:
         return values
-    fx, fy = _grid_frequencies(tuple(values.shape[-2:]), pixel_um, values.device)
-    w = pupil_phase(fx, fy, setup.aberrations, setup.na, setup.wavelength_um)
+    w = pupil_phase_grid(tuple(values.shape[-2:]), pixel_um, setup, values.device)
     spec = torch.fft.fft2(values) * torch.polar(torch.ones_like(w), -w).to(values.dtype)
     return torch.fft.ifft2(spec).to(values.dtype)

@@ -36,7 +36,7 @@ import torch
 from holopose.pattern.code import code_stream, sites_per_axis, LFSR_TAPS
 
 __all__ = ["Lattice", "PatternPose", "measure_lattice", "decode_pattern", "contrast_image",
-           "lattice_tilt"]
+           "lattice_tilt", "log_parabola_offset", "min_view_periods"]
 
 #: Expected dot presence by (row residue, column residue) mod 3, with 1/2 for a coding residue
 #: (a code bit of unknown value).
@@ -238,22 +238,33 @@ def _hann(n: int) -> torch.Tensor:
     return torch.hann_window(n, periodic=True, dtype=torch.float32)
 
 
+def log_parabola_offset(left: float, centre: float, right: float) -> float:
+    """Sub-bin offset (bins, in [-0.5, 0.5]) of a spectral peak from the magnitudes of its bin
+    and its two neighbours: the vertex of the parabola through their logarithms (exact for a
+    Gaussian peak); 0 when the three do not make a peak."""
+    a, b, c = (math.log(max(float(x), 1e-30)) for x in (left, centre, right))
+    den = a - 2 * b + c
+    return 0.0 if den >= 0 else float(np.clip(0.5 * (a - c) / den, -0.5, 0.5))
+
+
 def _parabolic(m: torch.Tensor, r: int, c: int) -> tuple[float, float]:
     """Sub-bin offset of a peak of |m| by parabolas through log magnitudes (rows wrap)."""
     h, w = m.shape
 
-    def off(a: float, b: float, cc: float) -> float:
-        den = a - 2 * b + cc
-        return 0.0 if den >= 0 else float(np.clip(0.5 * (a - cc) / den, -0.5, 0.5))
+    def mag(rr: int, cc: int) -> float:
+        return float(m[rr % h, cc].abs())
 
-    def lm(rr: int, cc: int) -> float:
-        return math.log(max(float(m[rr % h, cc].abs()), 1e-30))
-
-    dr = off(lm(r - 1, c), lm(r, c), lm(r + 1, c))
+    dr = log_parabola_offset(mag(r - 1, c), mag(r, c), mag(r + 1, c))
     dc = 0.0
     if 0 < c < w - 1:
-        dc = off(lm(r, c - 1), lm(r, c), lm(r, c + 1))
+        dc = log_parabola_offset(mag(r, c - 1), mag(r, c), mag(r, c + 1))
     return dr, dc
+
+
+def min_view_periods(code_bits: int) -> int:
+    """Pattern periods the shorter side of a view must span for the code to be read: 3(N+1)
+    (N + 1 bits of 3 sites each on each axis)."""
+    return 3 * (code_bits + 1)
 
 
 def measure_lattice(image: torch.Tensor, *, min_period_px: float = 4.0,
@@ -894,7 +905,7 @@ def decode_pattern(image_or_field: Any, *, period_um: float, code_bits: int,
     if max_saturated is not None and info.get("saturated", 0.0) > max_saturated:
         return refuse(f"saturated: {100 * info['saturated']:.1f} % of the pixels are at the "
                       "maximum value")
-    min_view = 3 * (code_bits + 1)
+    min_view = min_view_periods(code_bits)
     if min(h, w) < min_view * 4:
         return refuse(f"the image ({h} x {w} px) is smaller than the minimum view of "
                       f"3(N+1) = {min_view} periods at the smallest period of 4 px")

@@ -34,8 +34,9 @@ import torch
 
 from holopose.optics._checks import as_real_image
 from holopose.optics.setup import SetUp
-from holopose.optics.wavefront import curvature_centre, pupil_phase
-from holopose.pattern.render import dot_spectrum
+from holopose.optics.wavefront import curvature_centre, curvature_phase_parts, pupil_phase
+from holopose.pattern.decode import log_parabola_offset
+from holopose.pattern.render import dot_phase
 
 __all__ = ["LobeMeter", "LobeMeasurement", "FINE_ORDERS", "CODE_ORDERS", "z_span_um"]
 
@@ -153,10 +154,9 @@ class LobeMeter:
         self._psi_x = self._psi_y = None
         self._dechirp: torch.Tensor | None = None
         if setup.curvature_per_um:
-            crow, ccol = curvature_centre(setup, (h, w), origin_px)
-            k = math.pi * setup.curvature_per_um / setup.wavelength_um * setup.pixel_um ** 2
-            self._psi_x = k * (torch.arange(w, dtype=torch.float64) - ccol) ** 2
-            self._psi_y = k * (torch.arange(h, dtype=torch.float64) - crow) ** 2
+            self._psi_y, self._psi_x = curvature_phase_parts(
+                (h, w), setup.pixel_um, setup.wavelength_um, setup.curvature_per_um,
+                centre_px=curvature_centre(setup, (h, w), origin_px))
         m0 = float(wx.sum() * wy.sum())
         self.m2 = (float((wx * self.u ** 2).sum() * wy.sum()) / m0,
                    float((wy * self.v ** 2).sum() * wx.sum()) / m0)
@@ -175,13 +175,10 @@ class LobeMeter:
         """
         pattern = self.setup.pattern
         orders = np.array(FINE_ORDERS + CODE_ORDERS, dtype=np.float64)
-        spec = dot_spectrum(pattern, self.setup.wavelength_um, orders[:, 0] / pattern.period_um,
-                            orders[:, 1] / pattern.period_um, self.setup.reflection)
-        ref = dot_spectrum(pattern, self.setup.wavelength_um, np.array(1 / pattern.period_um),
-                           np.array(0.0), self.setup.reflection)
-        # Against the (1, 0) lobe's, so that a uniform dot gives exactly zero everywhere.
-        rel = np.angle(spec / ref) if abs(ref) > 0 else np.zeros(len(orders))
-        return {tuple(np.round(o, 6)): float(_wrap(2 * r)) for o, r in zip(orders, rel)}
+        # Against the DC's: a phase common to every pair goes into the fit's constant A.
+        phase = dot_phase(pattern, self.setup.wavelength_um, orders[:, 0] / pattern.period_um,
+                          orders[:, 1] / pattern.period_um, self.setup.reflection)
+        return {tuple(np.round(o, 6)): float(_wrap(2 * r)) for o, r in zip(orders, phase)}
 
     @property
     def dechirp(self) -> torch.Tensor | None:
@@ -287,10 +284,7 @@ class LobeMeter:
                 continue
             trio = [float(mag[r, n + k]) if axis == 0 else float(mag[n + k, c]) for k in
                     (-1, 0, 1)]
-            la, lb, lc = (math.log(max(t, 1e-30)) for t in trio)
-            den = la - 2 * lb + lc
-            if den < 0:
-                out[axis] = float(np.clip(0.5 * (la - lc) / den, -0.5, 0.5)) / size
+            out[axis] = log_parabola_offset(*trio) / size
         return out
 
     def _search(self, wimg: torch.Tensor) -> tuple[np.ndarray, np.ndarray, np.ndarray] | str:

@@ -21,8 +21,8 @@ from holopose.optics.setup import PatternSpec
 from holopose.pattern.code import site_sequence, sites_per_axis
 from holopose.pattern.frame import Pose
 
-__all__ = ["render_dots", "render_reflectance", "dot_reflectance", "dot_coverage",
-           "dot_spectrum"]
+__all__ = ["render_dots", "render_reflectance", "dot_reflectance", "rim_reflectance",
+           "dot_coverage", "dot_spectrum", "dot_phase"]
 
 
 def dot_reflectance(pattern: PatternSpec, wavelength_um: float, reflection: bool = True
@@ -30,6 +30,13 @@ def dot_reflectance(pattern: PatternSpec, wavelength_um: float, reflection: bool
     """Complex reflectance of a dot relative to the background: a exp(i k h)."""
     k = (4 if reflection else 2) * math.pi / wavelength_um
     return complex(pattern.dot_amplitude * np.exp(1j * k * pattern.dot_height_um))
+
+
+def rim_reflectance(pattern: PatternSpec, wavelength_um: float, reflection: bool = True
+                    ) -> complex:
+    """Complex reflectance of a dot's rim relative to the background (``PatternSpec.rim_*``)."""
+    k = (4 if reflection else 2) * math.pi / wavelength_um
+    return complex(pattern.rim_amplitude * np.exp(1j * k * pattern.rim_height_um))
 
 
 def _indicator_spectrum(shape: str, size_um: float, fx: np.ndarray, fy: np.ndarray
@@ -67,11 +74,26 @@ def dot_spectrum(pattern: PatternSpec, wavelength_um: float, fx_um: np.ndarray,
     whole = _indicator_spectrum(pattern.dot_shape, pattern.dot_size_um, fx, fy)
     if pattern.rim_width_um <= 0:
         return kappa * whole
-    k = (4 if reflection else 2) * math.pi / wavelength_um
-    k_rim = pattern.rim_amplitude * np.exp(1j * k * pattern.rim_height_um) - 1.0
+    k_rim = rim_reflectance(pattern, wavelength_um, reflection) - 1.0
     core = _indicator_spectrum(pattern.dot_shape, pattern.dot_size_um
                                - 2 * pattern.rim_width_um, fx, fy)
     return kappa * core + k_rim * (whole - core)
+
+
+def dot_phase(pattern: PatternSpec, wavelength_um: float, fx_um: np.ndarray,
+              fy_um: np.ndarray, reflection: bool = True) -> np.ndarray:
+    """Phase of :func:`dot_spectrum` against its DC, folded into (-pi/2, pi/2], rad.
+
+    The fold keeps a sign change of the spectrum (a real factor, which a two-level dot has
+    too) out of the phase: a uniform dot gives exactly zero at every frequency. Zero
+    everywhere when the spectrum's DC is (a dot whose core and rim cancel in area).
+    """
+    spec = dot_spectrum(pattern, wavelength_um, fx_um, fy_um, reflection)
+    ref = complex(dot_spectrum(pattern, wavelength_um, np.array(0.0), np.array(0.0),
+                               reflection))
+    if ref == 0:
+        return np.zeros(spec.shape)
+    return 0.5 * np.angle((spec / ref) ** 2)
 
 
 def _interval(a: float, b: np.ndarray, lo: float, hi: float) -> tuple[np.ndarray, np.ndarray]:
@@ -326,8 +348,7 @@ def render_reflectance(pattern: PatternSpec, pose: Pose, *, shape: tuple[int, in
         core = render_dots(core_spec, pose, shape=shape, pixel_um=pixel_um,
                            centre_px=centre_px, band_cpp=band_cpp, method=method,
                            supersample=supersample, device=device)
-        k_rim = (pattern.rim_amplitude * np.exp(1j * (4 if reflection else 2) * math.pi
-                                                / wavelength_um * pattern.rim_height_um) - 1.0)
+        k_rim = rim_reflectance(pattern, wavelength_um, reflection) - 1.0
         rim = dots - core
         r = 1.0 + torch.complex(core * kappa.real + rim * k_rim.real,
                                 core * kappa.imag + rim * k_rim.imag)

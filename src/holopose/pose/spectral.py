@@ -28,7 +28,7 @@ import numpy as np
 from holopose.optics._checks import as_real_image
 from holopose.optics.offaxis import REDUCTION, FocusedSideband, sideband_crop_shape
 from holopose.optics.setup import SetUp
-from holopose.pattern.decode import Lattice, PatternPose, decode_pattern
+from holopose.pattern.decode import Lattice, PatternPose, decode_pattern, min_view_periods
 from holopose.pattern.lobes import LobeMeasurement, LobeMeter, z_span_um
 
 __all__ = ["AbsoluteMeter", "AbsoluteResult", "pattern_axes", "MIN_PERIOD_PX"]
@@ -153,7 +153,7 @@ class AbsoluteMeter:
             return result(False, lm.reason)
         # The code reader's rule (3(N + 1) periods across the shorter side), said of the frame
         # rather than of the reduced grid, whose size would mean nothing to the user.
-        min_view = 3 * (p.code_bits + 1)
+        min_view = min_view_periods(p.code_bits)
         views = min(self.shape) / lm.period_px
         if views < min_view:
             return result(False, f"only {views:.1f} periods across the view of this "

@@ -17,7 +17,7 @@ import torch
 
 from holopose.optics.propagate import transfer_function
 from holopose.optics.setup import SetUp
-from holopose.optics.wavefront import curvature_phase, pupil_phase
+from holopose.optics.wavefront import curvature_centre, curvature_phase, pupil_phase_grid
 from holopose.pattern.frame import Pose
 from holopose.pattern.render import render_reflectance
 
@@ -133,11 +133,7 @@ def object_field(setup: SetUp, pose: Pose, *, window: Window | None = None,
         r = r * dust_transmission(setup, pose, shape=(ph, pw), centre_px=centre, device=r.device)
     spec = torch.fft.fft2(r * taper) * _pupil((ph, pw), setup, r.device)
     if setup.aberrations.any:
-        fy = torch.fft.fftfreq(ph, d=setup.pixel_um, dtype=torch.float64,
-                               device=r.device).reshape(-1, 1)
-        fx = torch.fft.fftfreq(pw, d=setup.pixel_um, dtype=torch.float64,
-                               device=r.device).reshape(1, -1)
-        wpup = pupil_phase(fx, fy, setup.aberrations, setup.na, setup.wavelength_um)
+        wpup = pupil_phase_grid((ph, pw), setup.pixel_um, setup, r.device)
         spec = spec * torch.polar(torch.ones_like(wpup), wpup).to(spec.dtype)
     if defocus and pose.z_um != 0:
         spec = spec * transfer_function((ph, pw), setup.pixel_um, setup.wavelength_um,
@@ -229,10 +225,9 @@ def _reference_wave(setup: SetUp, window: Window, device: Any) -> torch.Tensor:
     # set-up's curvature, removed again by demodulate).
     phase = -2 * math.pi * (fx * u + fy * v)
     if setup.curvature_per_um:
-        full_h, full_w = setup.shape
         phase = phase - curvature_phase((h, w), setup.pixel_um, setup.wavelength_um,
                                         setup.curvature_per_um,
-                                        centre_px=(full_h // 2 - r0, full_w // 2 - c0),
+                                        centre_px=curvature_centre(setup, (h, w), (r0, c0)),
                                         device=device)
     return torch.polar(torch.full_like(phase, math.sqrt(setup.reference_dn)),
                        phase).to(torch.complex64)
