@@ -22,8 +22,8 @@ from holopose.optics._checks import as_real_image
 from holopose.calibration_figure import save_figure_png
 from holopose.optics.setup import SetUp
 from holopose.pattern.frame import Pose
-from holopose.pattern.lobes import LobeMeter
-from holopose.pose.measure import measure_pose
+from holopose.pattern.lobes import LobeMeasurement
+from holopose.pose.spectral import AbsoluteMeter
 from holopose.simulate.hologram import simulate_hologram
 
 __all__ = ["TwinComparison", "compare_with_twin", "twin_figure"]
@@ -87,8 +87,9 @@ def _radial(img: np.ndarray, bins: int) -> tuple[np.ndarray, np.ndarray]:
     return 0.5 * (edges[1:] + edges[:-1]), total / np.maximum(count, 1)
 
 
-def _lobes(meter: LobeMeter, img: np.ndarray) -> tuple[list[tuple[float, float]], np.ndarray, Any]:
-    m = meter.measure(img)
+def _lobes(m: LobeMeasurement) -> tuple[list[tuple[float, float]], np.ndarray,
+                                         LobeMeasurement]:
+    """The orders of a lobe measurement and their amplitudes over the fundamentals' mean."""
     if not m.found:
         raise ValueError(f"no lattice lobes in the frame: {m.reason}")
     orders = [tuple(float(x) for x in np.round(o, 6)) for o in m.details["orders"]]
@@ -116,11 +117,12 @@ def compare_with_twin(frame: Any, setup: SetUp, *, seed: int = 0, bins: int = 64
     """
     img = as_real_image(frame).numpy().astype(np.float64)
     s = setup.replace(shape=img.shape)
-    res = measure_pose(img, s, origin_px=origin_px)
+    # One measurement gives the pose and the real frame's lobes (what measure_pose does).
+    meter = AbsoluteMeter(s, img.shape, origin_px=origin_px)
+    res = meter.measure(img)
     if not res.decoded:
         raise ValueError(f"the frame does not decode, so its twin has no pose: {res.reason}")
-    meter = LobeMeter(s, img.shape, origin_px=origin_px)
-    orders, real_lobes, lm = _lobes(meter, img)
+    orders, real_lobes, lm = _lobes(res.lobes)
     # The surface tilt from the DC lobe's offset: a ramp of (2 / lambda) tan(beta) cycles/um in
     # reflection (1 / lambda in transmission).
     per = (2.0 if s.reflection else 1.0) / s.wavelength_um
@@ -128,7 +130,7 @@ def compare_with_twin(frame: Any, setup: SetUp, *, seed: int = 0, bins: int = 64
     pose = Pose(x_um=res.x_um, y_um=res.y_um, z_um=res.z_um, alpha_rad=res.alpha_rad,
                 beta_rad=math.atan(fx / per), gamma_rad=math.atan(fy / per))
     twin = simulate_hologram(s, pose, seed=seed).astype(np.float64)
-    t_orders, twin_lobes, _ = _lobes(meter, twin)
+    t_orders, twin_lobes, _ = _lobes(meter.lobes.measure(twin))
     twin_lobes = np.array([twin_lobes[t_orders.index(o)] for o in orders])
     cpp, rad_real = _radial(img, bins)
     _, rad_twin = _radial(twin, bins)

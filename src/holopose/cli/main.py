@@ -586,8 +586,7 @@ def calibrate(frames: tuple[str, ...], period_um: float, code_bits: int,
     ast = report.astigmatism
     if ast.get("fitted"):
         lines.append(f"  astigmatism {ast['astigmatism_rad']:.3f} rad at "
-                     f"{ast['astigmatism_angle_rad']:.3f} rad (from the lattice lobes; "
-                     f"spherical aberration is not measured)")
+                     f"{ast['astigmatism_angle_rad']:.3f} rad (from the lattice lobes)")
     sph = report.spherical
     if sph.get("fitted"):
         lines.append(f"  spherical aberration {sph['spherical_rad']:.3f} rad (closes a "

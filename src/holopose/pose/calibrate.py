@@ -147,11 +147,11 @@ class CalibrationReport:
 
 
 def _background_fit(values: torch.Tensor, pixel_um: float, lattice_cpum: float
-                    ) -> tuple[np.ndarray, float, np.ndarray, np.ndarray]:
+                    ) -> tuple[np.ndarray, float, np.ndarray]:
     """Fit piston + ramp + paraboloid to the low-passed field's phase.
 
     Returns (coefficients (piston, a_u, a_v, q) in rad, rad/px, rad/px^2 of the grid),
-    residual RMS rad, the low-passed amplitude and the residual phase map.
+    residual RMS rad and the residual phase map.
     """
     h, w = values.shape
     fy = torch.fft.fftfreq(h, d=pixel_um).reshape(-1, 1)
@@ -167,15 +167,16 @@ def _background_fit(values: torch.Tensor, pixel_um: float, lattice_cpum: float
     phase = unwrap_phase(smooth.angle()).double()
     v, u = torch.meshgrid(torch.arange(h, dtype=torch.float64) - h // 2,
                           torch.arange(w, dtype=torch.float64) - w // 2, indexing="ij")
-    design = torch.stack([torch.ones_like(u), u, v, u ** 2 + v ** 2], -1)[inner]
+    design = torch.stack([torch.ones_like(u), u, v, u ** 2 + v ** 2], -1)
     wts = (amp ** 2)[inner]
     sw = wts.sqrt().unsqueeze(1)
-    sol = torch.linalg.lstsq(design * sw, phase[inner].unsqueeze(1) * sw).solution.flatten()
-    fit = (torch.stack([torch.ones_like(u), u, v, u ** 2 + v ** 2], -1) @ sol)
+    sol = torch.linalg.lstsq(design[inner] * sw,
+                             phase[inner].unsqueeze(1) * sw).solution.flatten()
+    fit = design @ sol
     resid = torch.remainder(phase - fit + math.pi, 2 * math.pi) - math.pi
     rms = float(torch.sqrt((resid[inner] ** 2 * wts).sum() / wts.sum()))
     resid = torch.where(inner, resid, torch.full_like(resid, math.nan))
-    return sol.numpy(), rms, amp.numpy(), resid.numpy()
+    return sol.numpy(), rms, resid.numpy()
 
 
 def _sideband_radius(frame: torch.Tensor, carrier: tuple[float, float], step: float = 0.004
@@ -242,7 +243,8 @@ def _fit_astigmatism(pairs: list[dict[str, Any]], setup: SetUp
     Each pair sum is A_i + 2 pi Z_i d + W(t + o) + W(t - o) (W: the pupil phase the set-up does
     not take out). Astigmatism, rho^2 cos 2(theta - phi), has opposite signs on the two lattice
     axes and so parts from defocus in one frame; spherical aberration (rho^4) does not, at the
-    orders within the pupil (a 9 um lattice at NA 0.2 reaches rho = 0.53), and is not fitted.
+    orders within the pupil (a 9 um lattice at NA 0.2 reaches rho = 0.53), and is not fitted
+    here (:func:`_fit_spherical` uses the two Z methods instead).
 
     Returns (c, s, sigma_c, sigma_s), rad: astigmatism = c cos 2 theta + s sin 2 theta.
     """
@@ -321,9 +323,19 @@ def _fit_spherical(imgs: list[torch.Tensor], setup: SetUp, z_guess: list[float]
     return float(x1), float(f1), evals
 
 
+def _median_setup(base: SetUp, results: list[FrameCalibration]) -> SetUp:
+    """``base`` with the frames' median carrier, curvature and pixel."""
+    return base.replace(
+        carrier_cpp=tuple(float(c) for c in np.median([f.carrier_cpp for f in results], 0)),
+        curvature_per_um=float(np.median([f.curvature_per_um for f in results])),
+        pixel_um=float(np.median([f.pixel_um for f in results])))
+
+
 def _calibrate_frame(img: torch.Tensor, base: SetUp, background: Any,
                      z_range_um: tuple[float, float] | None
-                     ) -> tuple[FrameCalibration, SetUp, str, dict[str, Any]]:
+                     ) -> tuple[FrameCalibration, str, dict[str, Any], dict[str, Any] | None]:
+    """One frame's calibration, where the carrier was found, the figure data, and the lattice
+    lobes' pair sums (for the astigmatism fit)."""
     from holopose.focus.estimate import talbot_prior_um
     from holopose.pose.measure import measure_pose
     h, w = img.shape
@@ -335,7 +347,7 @@ def _calibrate_frame(img: torch.Tensor, base: SetUp, background: Any,
     crop = (grid * h // max(h, w), grid * w // max(h, w))
     raw = demodulate(img, flat, carrier_cpp=peak.cpp, crop=crop, compensate_optics=False)
     lattice_cpum = 1.0 / base.pattern.period_um
-    coef, rms, amp, resid = _background_fit(raw.values, raw.pixel_um, lattice_cpum)
+    coef, rms, resid = _background_fit(raw.values, raw.pixel_um, lattice_cpum)
     scale = h / crop[0]
     # Ramp (rad per fit-grid px) -> carrier correction in cycles per frame px.
     carrier = (peak.fx + coef[1] / (2 * math.pi * scale), peak.fy + coef[2] / (2 * math.pi * scale))
@@ -373,9 +385,8 @@ def _calibrate_frame(img: torch.Tensor, base: SetUp, background: Any,
         mean_dn=float(img.mean()), z_classical_um=float(z_classical),
         lobe_ratio=_lobe_ratio(lm.details), lobe_ratio_model=_lobe_ratio_model(setup))
     figures = {"lobe_freqs_cpp": lm.details.get("freq_cpp"), "carrier_cpp": carrier,
-               "residual_phase": resid, "z_um": float(check.z_um),
-               "pairs": lm.details.get("pairs")}
-    return frame, setup, peak.source, figures
+               "residual_phase": resid, "z_um": float(check.z_um)}
+    return frame, peak.source, figures, lm.details.get("pairs")
 
 
 def calibrate_setup(frames: Any, *, period_um: float, code_bits: int, base: SetUp | None = None,
@@ -424,13 +435,14 @@ def calibrate_setup(frames: Any, *, period_um: float, code_bits: int, base: SetU
         results, figures, sources, pairs = [], {}, [], []
         for i, img in enumerate(imgs):
             try:
-                frame, _, source, figs = _calibrate_frame(img, base, background, z_range_um)
+                frame, source, figs, lobe_pairs = _calibrate_frame(img, base, background,
+                                                                   z_range_um)
             except CalibrationError as exc:
                 raise CalibrationError(f"frame {i}: {exc}") from None
             results.append(frame)
             sources.append(source)
-            if figs.get("pairs") is not None:
-                pairs.append(figs["pairs"])
+            if lobe_pairs is not None:
+                pairs.append(lobe_pairs)
             if i == 0:
                 figures = figs
         return results, figures, sources, pairs
@@ -458,23 +470,15 @@ def calibrate_setup(frames: Any, *, period_um: float, code_bits: int, base: SetU
         if not dots_ok:
             spherical["skipped"] = "the dot model fails its lobe-ratio check"
         else:
-            trial = base.replace(
-                carrier_cpp=tuple(float(c) for c in np.median(
-                    np.array([f.carrier_cpp for f in results]), 0)),
-                curvature_per_um=float(np.median([f.curvature_per_um for f in results])),
-                pixel_um=float(np.median([f.pixel_um for f in results])))
-            value, left, evals = _fit_spherical(imgs, trial, [f.z_um for f in results])
+            value, left, evals = _fit_spherical(imgs, _median_setup(base, results),
+                                                [f.z_um for f in results])
             spherical.update(spherical_rad=value, gap_after_um=left, evaluations=evals)
             if math.isfinite(left) and abs(left) < abs(spherical["gap_before_um"]):
                 spherical["fitted"] = True
                 base = base.replace(aberrations=dataclasses.replace(
                     base.aberrations, spherical_rad=value))
                 results, figures, sources, _ = run_frames(base)
-    carriers = np.array([f.carrier_cpp for f in results])
-    setup = base.replace(
-        carrier_cpp=tuple(float(c) for c in np.median(carriers, 0)),
-        curvature_per_um=float(np.median([f.curvature_per_um for f in results])),
-        pixel_um=float(np.median([f.pixel_um for f in results])))
+    setup = _median_setup(base, results)
     warnings = []
     if not any(f.decoded for f in results):
         raise CalibrationError("no frame decodes with the calibrated set-up: "
