@@ -1,4 +1,4 @@
-"""Figures of the README (docs/figures/*.png), from the simulator with the default set-up.
+"""Figures of the docs (docs/figures/*.png), from the simulator with the default set-up.
 
     .venv/bin/python benchmarks/make_figures.py
 """
@@ -31,7 +31,8 @@ def main() -> None:
     ax[0].imshow(holo[400:528, 400:528], cmap="gray")
     ax[0].set_title(f"hologram (128 px crop)\nmean {holo.mean():.0f} DN, std {holo.std():.0f}")
     ax[1].imshow(spec, cmap="magma", extent=(-0.5, 0.5, 0.5, -0.5))
-    ax[1].set_title("log |spectrum| (cycles/px)\nside bands at +-(0.274, -0.257)")
+    fx, fy = setup.carrier_cpp
+    ax[1].set_title(f"log |spectrum| (cycles/px)\nside bands at +-({fx:.3f}, {fy:.3f})")
     ax[2].imshow(field.amplitude[300:556, 300:556], cmap="gray")
     ax[2].set_title(f"camera plane |u| (Z = {pose.z_um:.0f} um)")
     ax[3].imshow(focused.amplitude[300:556, 300:556], cmap="gray")

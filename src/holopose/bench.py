@@ -284,9 +284,9 @@ def bench_pipeline(*, frames: int = 60, path_frames: int = 200, repeats: int = 3
     import numpy as np
     from tqdm.auto import tqdm
 
-    from holopose.demo import lissajous_poses
     from holopose.pose.spectral import AbsoluteMeter
     from holopose.track.tracker import Tracker
+    from holopose.track.trajectory import lissajous_poses
     if threads:
         torch.set_num_threads(threads)
     setup = setup or SetUp.default()

@@ -14,6 +14,15 @@ from holopose.optics.setup import SetUp, SetUpMismatchWarning
 __all__ = ["ZEstimate", "SetUpMismatchWarning", "estimate_z", "crop_grid", "random_crops"]
 
 
+def __getattr__(name: str):
+    # crop_grid and random_crops live with the models (which must not import this module);
+    # re-exported lazily, so that importing the classical Z side loads no model code.
+    if name in ("crop_grid", "random_crops"):
+        from holopose.models import crops
+        return getattr(crops, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
 class ZEstimate(float):
     """A float (Z in um) that also carries how it was obtained.
 
@@ -52,22 +61,6 @@ class ZEstimate(float):
                 "calibrated": self.calibrated, "setup_mismatch": list(self.setup_mismatch)}
 
 
-def crop_grid(shape: tuple[int, int], size: int, per_axis: int) -> list[tuple[int, int]]:
-    """Top-left corners of a per_axis x per_axis grid of (size x size) crops covering a frame."""
-    h, w = shape
-    rows = np.linspace(0, h - size, per_axis).round().astype(int)
-    cols = np.linspace(0, w - size, per_axis).round().astype(int)
-    return [(int(r), int(c)) for r in rows for c in cols]
-
-
-def random_crops(shape: tuple[int, int], size: int, n: int, seed: int | None
-                 ) -> list[tuple[int, int]]:
-    rng = np.random.default_rng(seed)
-    h, w = shape
-    return [(int(rng.integers(0, h - size + 1)), int(rng.integers(0, w - size + 1)))
-            for _ in range(n)]
-
-
 _MODEL_CACHE: dict[str, Any] = {}
 
 
@@ -80,7 +73,8 @@ def _model(method: str):
 
 def estimate_z(hologram: Any, setup: SetUp, *, method: str = "tinygedanken-1",
                crops: int | None = None, seed: int | None = None,
-               z_range_um: tuple[float, float] | None = None, grid: int = 7) -> ZEstimate:
+               z_range_um: tuple[float, float] | None = None, grid: int = 7,
+               checked: bool = False) -> ZEstimate:
     """Estimate the refocus distance Z (um) of a hologram.
 
     Args:
@@ -96,6 +90,8 @@ def estimate_z(hologram: Any, setup: SetUp, *, method: str = "tinygedanken-1",
             tinygedanken-1 has one) applies it to every crop.
         z_range_um: classical search range (default +-250 um); for models, a range to check
             against the training range (a warning if it exceeds it).
+        checked: ``hologram`` has passed the input checks already (a float32 tensor from
+            :func:`holopose.optics._checks.as_real_image`): they are not run again.
 
     Returns:
         ZEstimate (a float) with the method, time, crop count, spread and extrapolation flag.
@@ -104,21 +100,23 @@ def estimate_z(hologram: Any, setup: SetUp, *, method: str = "tinygedanken-1",
         raise TypeError(f"setup must be a holopose.SetUp, got {type(setup).__name__}")
     t0 = time.perf_counter()
     if method == "talbot":
-        return _talbot_z(hologram, setup, z_range_um, t0)
+        return _talbot_z(hologram if checked else as_real_image(hologram), setup, z_range_um,
+                         t0)
     if method == "classical":
         from holopose.focus.search import autofocus
         rng = z_range_um or (-250.0, 250.0)
-        res = autofocus(hologram, setup, z_range_um=rng)
+        res = autofocus(hologram, setup, z_range_um=rng, checked=checked)
         return ZEstimate(res.z_um, method="classical", time_ms=(time.perf_counter() - t0) * 1e3,
                          n_crops=0, spread_um=float("nan"), extrapolated=False,
                          z_range_um=tuple(rng))
     model = _model(method)
-    img = as_real_image(hologram)
+    img = hologram if checked else as_real_image(hologram)
     size = model.input_size
     h, w = img.shape
     if h < size or w < size:
         raise ValueError(f"{method} needs frames of at least {size} x {size} pixels, got "
                          f"{h} x {w}")
+    from holopose.models.crops import crop_grid, random_crops
     if crops is None:
         corners = crop_grid((h, w), size, grid)
     else:
@@ -151,24 +149,27 @@ def estimate_z(hologram: Any, setup: SetUp, *, method: str = "tinygedanken-1",
 
 
 def talbot_prior_um(hologram: Any, setup: SetUp,
-                    z_range_um: tuple[float, float] | None) -> float | None:
+                    z_range_um: tuple[float, float] | None, *, checked: bool = False
+                    ) -> float | None:
     """The coarse Z (um) that picks the Talbot branch when ``z_range_um`` reaches beyond the
     span the code-period lobes resolve (:func:`holopose.pattern.lobes.z_span_um`): the classical
-    autofocus over that range. None when the range lies inside the span (or is None)."""
+    autofocus over that range. None when the range lies inside the span (or is None).
+    ``checked``: as for :func:`estimate_z`."""
     from holopose.pattern.lobes import z_span_um
     if z_range_um is None or max(abs(z_range_um[0]), abs(z_range_um[1])) <= z_span_um(setup):
         return None
     from holopose.focus.search import autofocus
-    return float(autofocus(hologram, setup, z_range_um=z_range_um).z_um)
+    return float(autofocus(hologram, setup, z_range_um=z_range_um, checked=checked).z_um)
 
 
-def _talbot_z(hologram: Any, setup: SetUp, z_range_um: tuple[float, float] | None,
+def _talbot_z(img: torch.Tensor, setup: SetUp, z_range_um: tuple[float, float] | None,
               t0: float) -> ZEstimate:
+    """The Talbot-phase Z of a frame already checked and converted (float32 (H, W))."""
     from holopose.pattern.lobes import LobeMeter, z_span_um
-    img = as_real_image(hologram)
     span = z_span_um(setup)
-    prior = talbot_prior_um(img, setup, z_range_um)
-    res = LobeMeter(setup, tuple(img.shape)).measure(img, z_prior_um=prior)
+    prior = talbot_prior_um(img, setup, z_range_um, checked=True)
+    res = LobeMeter(setup, tuple(img.shape))._measure(img, time.perf_counter(), None, prior,
+                                                      None, None)
     if not res.found:
         raise ValueError(f"no Talbot-phase Z: {res.reason}")
     return ZEstimate(res.z_um, method="talbot", time_ms=(time.perf_counter() - t0) * 1e3,

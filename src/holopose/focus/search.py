@@ -120,7 +120,8 @@ def _default_roi(field: Field, setup: SetUp, z_max: float) -> tuple[int, int, in
 def autofocus(hologram: Any, setup: SetUp, *, z_range_um: tuple[float, float] = (-250.0, 250.0),
               step_um: float | None = None, criterion: str = "binary-coherence",
               roi: tuple[int, int, int, int] | None = None, crop: int | None | str = "auto",
-              tol_um: float = 0.01, dot_model: bool = True) -> FocusResult:
+              tol_um: float = 0.01, dot_model: bool = True, checked: bool = False
+              ) -> FocusResult:
     """Find the refocus distance of best focus of a hologram (or of a demodulated Field).
 
     1. Sweep ``z_range_um`` with ``step_um`` (default a quarter of the depth of field) and
@@ -136,6 +137,9 @@ def autofocus(hologram: Any, setup: SetUp, *, z_range_um: tuple[float, float] = 
     phase, the dots' own spectral phase is divided out first (:func:`holopose.focus.dots.
     flatten_dot_phase`, two FFTs): the focus is then the plane where the target looks like the
     set-up's dot model, not the plane a criterion for two-level targets prefers.
+
+    ``checked``: the hologram has passed the input checks already (a float32 tensor from
+    :func:`holopose.optics._checks.as_real_image`): they are not run again.
     """
     t0 = time.perf_counter()
     fn = _criterion(criterion)
@@ -152,7 +156,7 @@ def autofocus(hologram: Any, setup: SetUp, *, z_range_um: tuple[float, float] = 
             # smallest such grid that holds the side band.
             crop_size = (auto_crop(setup) if h == w else
                          sideband_crop_shape(setup, (h, w), reduction=8.0))
-        field = demodulate(hologram, setup, crop=crop_size)
+        field = demodulate(hologram, setup, crop=crop_size, checked=checked)
     if field.values.ndim != 2:
         raise ValueError("autofocus works on one frame at a time")
     if dot_model:

@@ -12,7 +12,7 @@ import h5py
 import numpy as np
 import torch
 
-from holopose.focus.estimate import crop_grid, random_crops
+from holopose.models.crops import crop_grid, random_crops
 from holopose.models.store import load_model
 from holopose.simulate.dataset import finished_rows
 

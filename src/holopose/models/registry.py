@@ -10,7 +10,7 @@ import torch
 from torch import nn
 
 from holopose.models.baselines import MobileNetRegressor, TinyViTRegressor
-from holopose.models.calibrate import ZCalibration
+from holopose.models.correction import ZCalibration
 from holopose.models.gedanken import GedankenRegressor
 
 __all__ = ["ARCHITECTURES", "build_network", "ZModel", "standardise_crops"]

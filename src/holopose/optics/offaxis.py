@@ -140,7 +140,7 @@ def _half_width(spec: torch.Tensor, iy: int, ix: int) -> float:
 
 def detect_carrier(hologram: Any, setup: SetUp | None = None, *, min_ratio: float = 20.0,
                    exclude_cpp: float = 0.06, search_cpp: float | None = None,
-                   background: Any = None) -> CarrierPeak:
+                   background: Any = None, checked: bool = False) -> CarrierPeak:
     """Find the off-axis carrier, sub-pixel, and say how sure the choice is.
 
     The pattern's own lattice lobes (in the zero order, |O|^2) can be stronger than the carrier
@@ -165,6 +165,8 @@ def detect_carrier(hologram: Any, setup: SetUp | None = None, *, min_ratio: floa
         exclude_cpp: radius of the excluded zero-order disc in the open search, cycles/pixel.
         search_cpp: radius of the search around the set-up's carrier, cycles/pixel.
         background: a frame of the same instrument without the specimen (flat mirror).
+        checked: ``hologram`` has passed the input checks already (a float32 tensor from
+            :func:`holopose.optics._checks.as_real_image`): they are not run again.
 
     Raises:
         NoCarrierError: no peak stands out; the message gives the strongest one seen.
@@ -173,7 +175,7 @@ def detect_carrier(hologram: Any, setup: SetUp | None = None, *, min_ratio: floa
         peak = detect_carrier(background, setup, min_ratio=min_ratio, exclude_cpp=exclude_cpp,
                               search_cpp=search_cpp)
         return dataclasses.replace(peak, source="background")
-    img = as_real_image(hologram)
+    img = hologram if checked else as_real_image(hologram)
     h, w = img.shape
     img = (img - img.mean()) * _hann2d(h, w, img.device)
     spec = torch.fft.fft2(img).abs()
@@ -340,7 +342,7 @@ def demodulate(hologram: Any, setup: SetUp, *, carrier_cpp: tuple[float, float] 
                reference_phase: Any = None, remove_tilt: bool = False,
                filter_edge: float = 0.1, compensate_pixels: bool = True,
                compensate_optics: bool = True,
-               origin_px: tuple[int, int] | None = None) -> Field:
+               origin_px: tuple[int, int] | None = None, checked: bool = False) -> Field:
     """Demodulate an off-axis hologram into the complex object field at the camera plane.
 
     Steps: (optional) detection of the carrier, FFT, circular side-band filter of radius
@@ -371,6 +373,8 @@ def demodulate(hologram: Any, setup: SetUp, *, carrier_cpp: tuple[float, float] 
         origin_px: (row, col) of this frame's top-left pixel in the set-up's full frame, when
             the frame is a window of it: it places the curvature's centre (default: a frame
             centred on the full frame).
+        checked: ``hologram`` has passed the input checks already (a float32 tensor from
+            :func:`holopose.optics._checks.as_real_image`): they are not run again.
 
     Returns:
         Field: complex64 values (H, W) (or the crop), in the units of the side band (DN), and
@@ -378,11 +382,11 @@ def demodulate(hologram: Any, setup: SetUp, *, carrier_cpp: tuple[float, float] 
     """
     if not isinstance(setup, SetUp):
         raise TypeError(f"setup must be a holopose.SetUp, got {type(setup).__name__}")
-    holo = as_real_image(hologram, batch=True)
+    holo = hologram if checked else as_real_image(hologram, batch=True)
     h, w = holo.shape[-2:]
     if carrier_cpp is None:
         carrier_cpp = detect_carrier(holo if holo.ndim == 2 else holo[0], setup,
-                                     background=background).cpp
+                                     background=background, checked=True).cpp
     fxc, fyc = (float(c) for c in carrier_cpp)
     radius = setup.passband_radius_cpp
     out_shape = _crop_shape(crop, (h, w)) or (h, w)

@@ -56,6 +56,14 @@ _SPHERICAL_SLOPE_UM_PER_RAD = -1.6
 _FIT_GRID = 256
 
 
+#: Relative departure of the diagonal / axial lobe ratio from the dot model's beyond which the
+#: dots are not the set-up's dot model: the warning fires and the spherical fit is not made.
+#: Frames of the right model measured 0.978-0.983 of it (640 and 1024 px, three poses, with
+#: and without rims); a rim the model lacks gave 1.24. One value for both uses: before, the
+#: fit stopped at 0.1 and the warning started at 0.25, and between them neither said anything.
+LOBE_RATIO_TOLERANCE = 0.1
+
+
 class CalibrationError(ValueError):
     """The frames do not allow a calibration; the message says why."""
 
@@ -464,7 +472,8 @@ def calibrate_setup(frames: Any, *, period_um: float, code_bits: int, base: SetU
     # model parts them too.
     spherical: dict[str, Any] = {"fitted": False}
     gaps = [f.z_classical_um - f.z_um for f in results if math.isfinite(f.z_classical_um)]
-    dots_ok = all(abs(f.lobe_ratio / f.lobe_ratio_model - 1) <= 0.1 for f in results)
+    dots_ok = all(abs(f.lobe_ratio / f.lobe_ratio_model - 1) <= LOBE_RATIO_TOLERANCE
+                  for f in results)
     if gaps and abs(float(np.mean(gaps))) > _SPHERICAL_TRIGGER_UM and fit_spherical:
         spherical["gap_before_um"] = float(np.mean(gaps))
         if not dots_ok:
@@ -502,9 +511,10 @@ def calibrate_setup(frames: Any, *, period_um: float, code_bits: int, base: SetU
             warnings.append(f"frame {i}: the Talbot Z ({f.z_um:.2f} um) and the classical Z "
                             f"({f.z_classical_um:.2f} um) differ by more than 1 um: the dots "
                             f"are not the set-up's dot model (PatternSpec dot_* and rim_*), "
-                            f"or the objective has spherical aberration, which calibrate "
-                            f"cannot measure (Aberrations.spherical_rad)")
-        if abs(f.lobe_ratio / f.lobe_ratio_model - 1) > 0.25:
+                            f"or the objective has spherical aberration "
+                            f"(Aberrations.spherical_rad: fitted only when the lobe-ratio "
+                            f"check passes; see the report's spherical entry)")
+        if abs(f.lobe_ratio / f.lobe_ratio_model - 1) > LOBE_RATIO_TOLERANCE:
             warnings.append(f"frame {i}: the lattice's diagonal / axial lobe ratio is "
                             f"{f.lobe_ratio:.3f}, the set-up's dot model predicts "
                             f"{f.lobe_ratio_model:.3f}: the dots are not its dot model")

@@ -14,9 +14,12 @@ import warnings
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
+import torch
+
 from holopose.focus import estimate_z
 from holopose.focus.estimate import talbot_prior_um
 from holopose.optics import demodulate, propagate
+from holopose.optics._checks import as_real_image
 from holopose.optics.setup import SetUp
 from holopose.pattern.decode import PatternPose, decode_pattern
 
@@ -122,13 +125,15 @@ def measure_pose(hologram: Any, setup: SetUp, *, z_method: str = "talbot",
     if not isinstance(setup, SetUp):
         raise TypeError(f"setup must be a holopose.SetUp, got {type(setup).__name__}")
     t_start = time.perf_counter()
+    # Checked and converted once, here: every stage below takes the tensor as it is.
+    img = as_real_image(hologram)
     times: dict[str, float] = {}
     p, bits = setup.pattern.period_um, setup.pattern.code_bits
 
     def decode_at(z: float) -> PatternPose:
         t0 = time.perf_counter()
-        field_at_z = propagate(demodulate(hologram, setup, carrier_cpp=setup.carrier_cpp,
-                                          origin_px=origin_px), z, setup)
+        field_at_z = propagate(demodulate(img, setup, carrier_cpp=setup.carrier_cpp,
+                                          origin_px=origin_px, checked=True), z, setup)
         times["reconstruct"] = times.get("reconstruct", 0.0) + (time.perf_counter() - t0) * 1e3
         t0 = time.perf_counter()
         res = decode_pattern(field_at_z, period_um=p, code_bits=bits, pixel_um=setup.pixel_um)
@@ -137,14 +142,14 @@ def measure_pose(hologram: Any, setup: SetUp, *, z_method: str = "talbot",
 
     def classical_z(search: tuple[float, float]) -> float:
         t0 = time.perf_counter()
-        z = float(estimate_z(hologram, setup, method="classical", z_range_um=search))
+        z = float(estimate_z(img, setup, method="classical", z_range_um=search, checked=True))
         times["z"] = times.get("z", 0.0) + (time.perf_counter() - t0) * 1e3
         return z
 
     fallback = ""
     method = z_method
     if z_method == "talbot":
-        res_t = _measure_talbot(hologram, setup, z_range_um, t_start, origin_px)
+        res_t = _measure_talbot(img, setup, z_range_um, t_start, origin_px)
         if not check_z or not math.isfinite(res_t.z_um):
             return res_t
         half = _CHECK_HALF_RANGE_UM
@@ -170,7 +175,8 @@ def measure_pose(hologram: Any, setup: SetUp, *, z_method: str = "talbot",
         t0 = time.perf_counter()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            est = estimate_z(hologram, setup, method=z_method, z_range_um=z_range_um)
+            est = estimate_z(img, setup, method=z_method, z_range_um=z_range_um,
+                             checked=True)
         times["z"] = (time.perf_counter() - t0) * 1e3
         z = float(est)
         search = z_range_um or tuple(model.z_range_um)
@@ -201,20 +207,19 @@ def measure_pose(hologram: Any, setup: SetUp, *, z_method: str = "talbot",
                         sigma_um=res.sigma_um, times_ms=times)
 
 
-def _measure_talbot(hologram: Any, setup: SetUp, z_range_um: tuple[float, float] | None,
+def _measure_talbot(img: torch.Tensor, setup: SetUp, z_range_um: tuple[float, float] | None,
                     t_start: float, origin_px: tuple[int, int] | None = None) -> MeasuredPose:
-    from holopose.optics._checks import as_real_image
+    """The Talbot-Z pose of a frame already checked and converted (float32 (H, W))."""
     from holopose.pose.spectral import AbsoluteMeter
-    img = as_real_image(hologram)
     meter = AbsoluteMeter(setup, tuple(img.shape), origin_px=origin_px)
     fallback, times = "", {}
     t0 = time.perf_counter()
-    prior = talbot_prior_um(img, setup, z_range_um)
+    prior = talbot_prior_um(img, setup, z_range_um, checked=True)
     if prior is not None:
         times["z_prior"] = (time.perf_counter() - t0) * 1e3
         fallback = (f"coarse Z from the classical autofocus: the range {z_range_um} exceeds "
                     f"the Talbot range +-{meter.z_span_um:.0f} um")
-    res = meter.measure(img, z_prior_um=prior)
+    res = meter._measure(img, time.perf_counter(), prior, None)
     times.update({("z" if k == "lobes" else "reconstruct" if k == "field" else k): v
                   for k, v in res.times_ms.items() if k != "total"})
     times["total"] = (time.perf_counter() - t_start) * 1e3

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import torch
 
 from holopose.optics._checks import as_real_image
 from holopose.optics.offaxis import REDUCTION, FocusedSideband, sideband_crop_shape
@@ -133,8 +134,13 @@ class AbsoluteMeter:
                 tracked frame); skips step 1.
         """
         t0 = time.perf_counter()
+        # Its shape is checked by the lobes and the field.
+        return self._measure(as_real_image(hologram), t0, z_prior_um, lobes)
+
+    def _measure(self, holo: torch.Tensor, t0: float, z_prior_um: float | None,
+                 lobes: LobeMeasurement | None) -> AbsoluteResult:
+        """:meth:`measure` on a frame already checked and converted (float32 (H, W))."""
         p = self.setup.pattern
-        holo = as_real_image(hologram)   # its shape is checked by the lobes and the field
         times: dict[str, float] = {}
         nan = math.nan
         lm = lobes if lobes is not None else self.lobes._measure(holo, t0, None, z_prior_um,

@@ -642,8 +642,8 @@ def open_source(spec: str | os.PathLike[str], setup: Any = None, **kw: Any) -> F
               :class:`ArraySource`;
             - a .mp4/.avi/.mkv/.mov path: :class:`VideoSource`;
             - ``sim:lissajous?frames=200&seed=0`` (also ``fps``, ``noise``, ``realtime``): a
-              :class:`SimulatedSource` of :func:`holopose.demo.lissajous_poses` (frames
-              default 200);
+              :class:`SimulatedSource` of
+              :func:`holopose.track.trajectory.lissajous_poses` (frames default 200);
             - ``camera:PATH.cti`` (optionally ``?device=0&frames=100&timeout_s=1``):
               :class:`CameraSource`.
         setup: the set-up for ``sim:`` (default :meth:`holopose.SetUp.default`); the other
@@ -668,7 +668,7 @@ def open_source(spec: str | os.PathLike[str], setup: Any = None, **kw: Any) -> F
         frames = params.pop("frames", 200)
         if isinstance(frames, bool) or not isinstance(frames, int) or frames < 1:
             raise ValueError(f"{spec!r}: frames must be an integer >= 1, got {frames!r}")
-        from holopose.demo import lissajous_poses
+        from holopose.track.trajectory import lissajous_poses
         from holopose.optics.setup import SetUp
         return SimulatedSource(setup if setup is not None else SetUp.default(),
                                lissajous_poses(frames), **params)

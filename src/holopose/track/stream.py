@@ -287,7 +287,8 @@ def iter_stream(host: str, port: int, timeout_s: float = 5.0) -> Iterator[dict[s
     plus ``dropped`` and ``sent_unix_s``), until the server closes the connection.
 
     Args:
-        host, port: the server's address.
+        host: the server's host name or address.
+        port: the server's TCP port.
         timeout_s: longest wait for the connection and for each line, s; ``TimeoutError``
             past it.
 

@@ -1,0 +1,107 @@
+"""The ``bench`` commands: simulator, Z models, XY decoding and the whole pipeline."""
+from __future__ import annotations
+
+import click
+
+from holopose.cli.common import _emit, _friendly, _json_opt
+
+
+# ----------------------------------------------------------------------------------- bench
+@click.group()
+def bench() -> None:
+    """Benchmarks (medians; see benchmarks/)."""
+
+
+@bench.command("simulate")
+@click.option("--size", type=int, default=1024, show_default=True)
+@click.option("--repeats", type=int, default=7, show_default=True)
+@click.option("--device", default="cpu", show_default=True)
+@_json_opt
+@_friendly
+def bench_simulate_cmd(size: int, repeats: int, device: str, as_json: bool) -> None:
+    """Simulated (SIZE x SIZE) holograms per second."""
+    from holopose.bench import bench_simulate
+    rec = bench_simulate(size=size, repeats=repeats, device=device)
+    _emit(as_json, rec, f"simulate {size}x{size} on {device} ({rec['threads']} threads): "
+                        f"{rec['median_s_per_hologram'] * 1e3:.0f} ms/hologram (median of "
+                        f"{repeats}), {rec['holograms_per_s']:.2f} holograms/s, "
+                        f"= {rec['ratio_to_fft2']:.0f} x one complex FFT2")
+
+
+@bench.command("z")
+@click.option("--models", default="tinygedanken-1,tinygedanken-2,tinygedanken-4,gedankennet,"
+              "mobilenet,tvit", show_default=True)
+@click.option("--repeats", type=int, default=50, show_default=True)
+@click.option("--device", default="cpu", show_default=True)
+@click.option("--no-onnx", is_flag=True)
+@click.option("--no-compile", is_flag=True)
+@click.option("--default-malloc", is_flag=True,
+              help="Keep the C library's allocator settings (default: holopose.runtime."
+                   "tune_allocator(), which keeps freed blocks and so avoids page faults).")
+@click.option("--warmup", type=int, default=50, show_default=True,
+              help="Batch-1 calls before each timing.")
+@_json_opt
+@_friendly
+def bench_z_cmd(models: str, repeats: int, device: str, no_onnx: bool, no_compile: bool,
+                default_malloc: bool, warmup: int, as_json: bool) -> None:
+    """Z speed: batch-1 latency and throughput per model (eager, compile, ONNX), classical."""
+    from holopose.bench import bench_z
+    rec = bench_z(models.split(","), repeats=repeats, device=device, onnx=not no_onnx,
+                  compile=not no_compile, tune_malloc=not default_malloc, warmup=warmup)
+    alloc = rec["allocator"]
+    _emit(as_json, rec, rec["table"] + f"\nallocator: {alloc['allocator']}, tuned: "
+                        f"{alloc['applied']}; page faults per batch-1 call: " + ", ".join(
+                            f"{r['model']} {r['eager_faults_per_call']:.0f}" for r in rec["rows"]))
+
+
+@bench.command("xy")
+@click.option("--size", type=int, default=1024, show_default=True)
+@click.option("--repeats", type=int, default=21, show_default=True)
+@click.option("--threads", type=int, default=None, help="torch threads (default: torch's).")
+@click.option("--learned", default=None, metavar="MODEL",
+              help="Also time a learned-XY model (e.g. xynet-2) on a 768 x 768 hologram.")
+@_json_opt
+@_friendly
+def bench_xy_cmd(size: int, repeats: int, threads: int | None, learned: str | None,
+                 as_json: bool) -> None:
+    """XY/alpha decoding time per (SIZE x SIZE) image and field, against one complex FFT."""
+    from holopose.bench import bench_xy
+    rec = bench_xy(size=size, repeats=repeats, threads=threads, learned=learned)
+    extra = "" if learned is None else (
+        f"\n768x768 hologram: learned {rec['learned_768_s'] * 1e3:.1f} ms (map "
+        f"{rec['learned_map_768_s'] * 1e3:.1f} ms), classical reconstruct + decode "
+        f"{rec['classical_768_s'] * 1e3:.1f} ms")
+    _emit(as_json, rec, f"decode {size}x{size} ({rec['threads']} threads): image "
+                        f"{rec['image_s'] * 1e3:.1f} ms ({rec['image_ratio_to_fft2']:.1f} x FFT2), "
+                        f"field {rec['field_s'] * 1e3:.1f} ms ({rec['field_ratio_to_fft2']:.1f} x"
+                        f" FFT2); one complex FFT2 {rec['fft2_s'] * 1e3:.2f} ms (medians of "
+                        f"{repeats})" + extra)
+
+
+@bench.command("pipeline")
+@click.option("--frames", type=int, default=60, show_default=True)
+@click.option("--repeats", type=int, default=3, show_default=True)
+@click.option("--threads", type=int, default=None, help="torch threads (default: torch's).")
+@click.option("--reread-every", type=int, default=25, show_default=True)
+@_json_opt
+@_friendly
+def bench_pipeline_cmd(frames: int, repeats: int, threads: int | None, reread_every: int,
+                       as_json: bool) -> None:
+    """Tracking and full absolute measurement: time per 1024 x 1024 frame against one FFT."""
+    from holopose.bench import bench_pipeline
+    from holopose.runtime import tune_allocator
+    tune_allocator()  # as `holopose track` does
+    rec = bench_pipeline(frames=frames, repeats=repeats, threads=threads,
+                         reread_every=reread_every, progress=not as_json)
+    modes = ", ".join(f"{k} {v:.1f} ms (x{rec['mode_counts_per_pass'][k]})"
+                      for k, v in rec["mode_median_ms"].items())
+    _emit(as_json, rec, f"tracking {rec['shape'][0]}x{rec['shape'][1]} ({rec['threads']} threads):"
+                        f" {rec['tracking_s_per_frame'] * 1e3:.2f} ms per frame = "
+                        f"{rec['tracking_ratio_to_fft2']:.2f} x one complex FFT2 "
+                        f"({rec['fft2_s'] * 1e3:.2f} ms), {rec['tracking_fps']:.0f} frames/s; "
+                        f"by mode: {modes}\nfull absolute measurement: "
+                        f"{rec['absolute_s_per_frame'] * 1e3:.1f} ms = "
+                        f"{rec['absolute_ratio_to_fft2']:.1f} x FFT2, "
+                        f"{rec['absolute_fps']:.0f} frames/s\naccuracy over the {rec['frames']} "
+                        f"frames: {rec['decoded']} decoded, max |X|,|Y| error "
+                        f"{rec['max_xy_error_nm']:.1f} nm, Z MAE {rec['z_mae_um']:.3f} um")
