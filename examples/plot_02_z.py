@@ -7,11 +7,11 @@ The in-focus distance Z of one simulated frame, by the three estimators of
 - `talbot`: the Talbot phases of the pattern's lattice lobes, read in the raw hologram's
   spectrum (no refocusing, no network); the pose pipeline's default;
 - `classical`: a sweep of refocused planes scored by binary coherence;
-- `tinygedanken-1`: the shipped network on a 7 x 7 grid of 128 x 128 crops.
+- the default learned model, `tinygedanken-1-v2` (trained on today's default set-up, alpha
+  over the full circle), on a 7 x 7 grid of 128 x 128 crops.
 
-The frame is at alpha = 0.05 rad, inside the angles tinygedanken-1 was trained on (|alpha|
-<= 0.07 rad). tinygedanken-1 was trained on holopose 0.1's set-up, so on today's default it
-warns and is far off: see its model card.
+The shipped `tinygedanken-1` learned holopose 0.1's set-up instead: on today's default it
+warns and is far off (see the model cards).
 """
 import warnings
 
@@ -29,12 +29,12 @@ talbot = hp.estimate_z(holo, setup, method="talbot")
 result = hp.autofocus(holo, setup, z_range_um=(-80.0, 80.0))
 with warnings.catch_warnings(record=True) as caught:
     warnings.simplefilter("always")
-    learned = hp.estimate_z(holo, setup)            # tinygedanken-1
+    learned = hp.estimate_z(holo, setup)            # the default model, tinygedanken-1-v2
 for w in caught:
     print("warning:", str(w.message).splitlines()[0])
 rows = [("talbot", float(talbot), talbot.time_ms),
         ("classical", result.z_um, result.time_ms),
-        ("tinygedanken-1", float(learned), learned.time_ms)]
+        (learned.method, float(learned), learned.time_ms)]
 for name, z, ms in rows:
     print(f"{name:>15}: Z = {z:8.3f} um (error {z - pose.z_um:+.3f} um, {ms:.0f} ms)")
 

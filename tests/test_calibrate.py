@@ -181,7 +181,7 @@ def test_shipped_model_is_calibrated_on_validation_data_and_estimate_z_says_so()
     holo = hp.simulate_hologram(setup, hp.Pose(x_um=40_000, y_um=40_000, z_um=10.0), seed=0)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        z = hp.estimate_z(holo, setup, grid=2)
+        z = hp.estimate_z(holo, setup, method="tinygedanken-1", grid=2)
         crops = np.stack([holo[r:r + 128, c:c + 128] for r, c in crop_grid((256, 256), 128, 2)])
         raw = model.predict_crops(crops, raw=True)
     assert z.calibrated and z.as_dict()["calibrated"] is True

@@ -7,6 +7,8 @@ from pathlib import Path
 from typing import Any
 
 import click
+
+from holopose.focus.estimate import DEFAULT_Z_MODEL
 import numpy as np
 
 from holopose.cli.common import (_emit, _friendly, _json_opt, _load_setup, _parse_range,
@@ -16,7 +18,7 @@ from holopose.cli.common import (_emit, _friendly, _json_opt, _load_setup, _pars
 # ----------------------------------------------------------------------------------- focus
 @click.command()
 @click.argument("file", type=click.Path(dir_okay=False))
-@click.option("--method", default="tinygedanken-1", show_default=True,
+@click.option("--method", default=DEFAULT_Z_MODEL, show_default=True,
               help="A model name or path, or 'classical'.")
 @click.option("--crops", type=int, default=None,
               help="1 = one random crop (the paper's protocol); default: a grid of crops.")

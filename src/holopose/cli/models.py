@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import click
 
+from holopose.focus.estimate import DEFAULT_Z_MODEL
+
 from holopose.cli.common import (_emit, _friendly, _json_opt, _load_setup, _parse_range,
                                   _setup_opt)
 
@@ -91,7 +93,7 @@ def train_xy_cmd(out: str, holograms: int, steps: int, batch_size: int, crop: in
 # -------------------------------------------------------------------------------- evaluate
 @click.command()
 @click.argument("dataset", type=click.Path(dir_okay=False))
-@click.option("--model", "models", multiple=True, default=["tinygedanken-1"],
+@click.option("--model", "models", multiple=True, default=[DEFAULT_Z_MODEL],
               show_default=True,
               help="Model name/path, or talbot (lattice lobes, full frame); repeat for a table.")
 @click.option("--out", type=click.Path(file_okay=False), default=None,

@@ -11,7 +11,13 @@ import torch
 from holopose.optics._checks import as_real_image
 from holopose.optics.setup import SetUp, SetUpMismatchWarning
 
-__all__ = ["ZEstimate", "SetUpMismatchWarning", "estimate_z", "crop_grid", "random_crops"]
+__all__ = ["ZEstimate", "SetUpMismatchWarning", "estimate_z", "crop_grid", "random_crops",
+           "DEFAULT_Z_MODEL"]
+
+#: The shipped Z model that estimate_z, ``holopose focus`` and ``holopose evaluate`` use when
+#: none is named: the one trained on the default set-up (tinygedanken-1 itself learned holopose
+#: 0.1's set-up and warns on today's).
+DEFAULT_Z_MODEL = "tinygedanken-1-v2"
 
 
 def __getattr__(name: str):
@@ -71,7 +77,7 @@ def _model(method: str):
     return _MODEL_CACHE[method]
 
 
-def estimate_z(hologram: Any, setup: SetUp, *, method: str = "tinygedanken-1",
+def estimate_z(hologram: Any, setup: SetUp, *, method: str = DEFAULT_Z_MODEL,
                crops: int | None = None, seed: int | None = None,
                z_range_um: tuple[float, float] | None = None, grid: int = 7,
                checked: bool = False) -> ZEstimate:
@@ -80,7 +86,8 @@ def estimate_z(hologram: Any, setup: SetUp, *, method: str = "tinygedanken-1",
     Args:
         hologram: raw frame (H, W), H, W >= the model's crop (128).
         setup: the set-up (the classical method uses it; models were trained on one).
-        method: a shipped model name ("tinygedanken-1"), a model path, "classical" (refocus
+        method: a shipped model name (default :data:`DEFAULT_Z_MODEL`, trained on the default
+            set-up; "tinygedanken-1", holopose 0.1's), a model path, "classical" (refocus
             sweep + criterion), or "talbot" (the Talbot phases of the pattern's lattice lobes in
             the raw frame, :class:`holopose.pattern.lobes.LobeMeter`: absolute over
             +-``z_span_um`` (about 180 um), any alpha; frames of at least 16 periods).
