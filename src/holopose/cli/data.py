@@ -115,10 +115,11 @@ def simulate(out: str, pose_text: str | None, z_range: str | None, n: int | None
         if z_range is None or n is None:
             raise ValueError("a dataset needs --z-um A:B and --n N (or --preset NAME); one "
                              "hologram needs --pose x,y,z,alpha")
+        # DatasetSpec's own default bound applies when none is given (no second 0.07 here).
+        bound = {} if alpha_max_rad is None else {"alpha_max_rad": alpha_max_rad}
         spec = DatasetSpec(n, _parse_range(z_range), seed=seed, crop=crop,
                            crop_position=crop_position, alpha_rad=alpha_rad,
-                           alpha_max_rad=0.07 if alpha_max_rad is None else alpha_max_rad,
-                           noise=not no_noise)
+                           noise=not no_noise, **bound)
     path = write_dataset(out_path, setup, spec, shard=_parse_shard(shard_text),
                          progress=not as_json, overwrite=overwrite, device=device)
     from holopose.simulate.dataset import read_dataset_info
