@@ -308,21 +308,53 @@ def _tilted_view(pose, beta, gamma, size=768):
 @pytest.mark.parametrize("beta, gamma, alpha", [(0.15, 0.0, 0.6), (0.18, -0.05, 2.3),
                                                 (0.0, 0.2, -1.0)])
 def test_tilted_views_decode_when_allowed_and_are_refused_otherwise(beta, gamma, alpha):
-    """A view foreshortened by a tilt (an affine lattice) is refused as not square by default
-    and decoded with max_tilt_rad: the centre's absolute position right to 0.1 um."""
+    """A view foreshortened by a tilt (an affine lattice) is decoded (the default accepts tilts
+    of up to 0.25 rad), the centre's absolute position right to 0.1 um, and refused as not
+    square with max_tilt_rad=0."""
     pose = Pose(x_um=41_234.5, y_um=23_456.7, alpha_rad=alpha)
     img = _tilted_view(pose, beta, gamma)
-    plain = decode_pattern(img, period_um=P, code_bits=N)
+    plain = decode_pattern(img, period_um=P, code_bits=N, max_tilt_rad=0.0)
     assert not plain.decoded and "square lattice" in plain.reason
-    res = decode_pattern(img, period_um=P, code_bits=N, max_tilt_rad=0.25)
+    res = decode_pattern(img, period_um=P, code_bits=N)
     assert res.decoded, res.reason
     assert abs(res.x_um - pose.x_um) < 0.1 and abs(res.y_um - pose.y_um) < 0.1
     assert abs(wrap(res.alpha_rad - alpha)) < 0.05
-    # the tilt from the lattice's distortion, up to the mirror (beta, gamma) -> (-beta, -gamma)
-    tilt = res.details["tilt"]
+    # the tilt from the lattice's distortion, up to the mirror (beta, gamma) -> (-beta, -gamma),
+    # within its stated uncertainty (a few tenths of a mrad at these tilts)
+    assert res.tilt_mirror
     sign = 1.0 if beta > 0 or (beta == 0 and gamma > 0) else -1.0
-    assert abs(tilt["beta_rad"] - sign * beta) < 0.01
-    assert abs(tilt["gamma_rad"] - sign * gamma) < 0.01
+    sb, sg = res.sigma_tilt_rad
+    assert 0 < sb < 2e-3 and 0 < sg < 2e-3
+    assert abs(res.beta_rad - sign * beta) < 3 * sb
+    assert abs(res.gamma_rad - sign * gamma) < 3 * sg
+
+
+@pytest.mark.parametrize("beta, gamma, alpha", [(0.12, -0.08, 2.0), (-0.05, 0.19, -0.4)])
+def test_a_tilted_render_decodes_to_its_pose(beta, gamma, alpha):
+    """The renderer's own foreshortening (Pose.beta_rad, gamma_rad: camera = M^-1 Rot(alpha)
+    (pattern - (X, Y))): a camera image of the tilted target decodes to the centre pixel's
+    absolute position, and its lattice tilt is the pose's, up to the mirror, within sigma."""
+    from holopose.pattern.render import render_dots
+    pose = Pose(x_um=63_210.9, y_um=48_765.4, alpha_rad=alpha, beta_rad=beta, gamma_rad=gamma)
+    img = 0.3 + render_dots(SETUP.pattern, pose, shape=(640, 640), pixel_um=SETUP.pixel_um,
+                            band_cpp=0.4).numpy()
+    res = decode_pattern(img, period_um=P, code_bits=N, max_tilt_rad=0.25)
+    assert res.decoded, res.reason
+    assert abs(res.x_um - pose.x_um) < 0.02 and abs(res.y_um - pose.y_um) < 0.02
+    assert abs(wrap(res.alpha_rad - alpha)) < 1e-3
+    sign = 1.0 if beta > 0 else -1.0
+    assert abs(res.beta_rad - sign * beta) < 3 * res.sigma_tilt_rad[0]
+    assert abs(res.gamma_rad - sign * gamma) < 3 * res.sigma_tilt_rad[1]
+
+
+def test_an_untilted_view_reads_as_a_small_tilt_within_its_sigma(frame):
+    """A square lattice: the tilt is zero within its (honest, mrad) uncertainty."""
+    pose, u = frame
+    res = decode_pattern(u[128:896, 128:896], period_um=P, code_bits=N)
+    assert res.decoded
+    assert 1e-3 < res.sigma_tilt_rad[0] < 0.03
+    assert abs(res.beta_rad) < 3 * res.sigma_tilt_rad[0]
+    assert abs(res.gamma_rad) < 3 * res.sigma_tilt_rad[1]
 
 
 def test_a_lattice_no_tilt_can_give_is_refused_even_when_tilts_are_allowed():
@@ -336,14 +368,137 @@ def test_a_lattice_no_tilt_can_give_is_refused_even_when_tilts_are_allowed():
 def test_the_real_140um_camera_image_decodes_as_the_vernier_library_reads_it():
     """The real 8-bit, 140 um megarena seen slightly out of plane (reference/real/README: GPL,
     read from shared/, never copied): the Vernier library reads X, Y = 55420.94, 56188.88 um,
-    alpha -1.56755 rad. holopose, with tilts allowed, agrees within 1.5 um (0.011 period)."""
+    alpha -1.56755 rad. holopose (which accepts tilts by default; square lattices only refuse
+    it) agrees within 1.5 um (0.011 period)."""
     from holopose.io import read_image
     img = read_image(REAL_140).astype(np.float32)
-    assert not decode_pattern(img, period_um=140.0, code_bits=8).decoded
-    res = decode_pattern(img, period_um=140.0, code_bits=8, max_tilt_rad=0.25)
+    assert not decode_pattern(img, period_um=140.0, code_bits=8, max_tilt_rad=0.0).decoded
+    res = decode_pattern(img, period_um=140.0, code_bits=8)
     assert res.decoded, res.reason
     assert abs(res.x_um - 55420.94) < 1.5 and abs(res.y_um - 56188.88) < 1.5
     assert abs(wrap(res.alpha_rad + 1.56755)) < 0.02
-    # the tilt from the lattice's distortion: the same magnitude as Vernier's 3-D option
-    # (beta, gamma = -0.1780, +0.1248 rad in its own axis convention)
-    assert abs(res.details["tilt"]["tilt_rad"] - math.hypot(0.1780, 0.1248)) < 0.01
+    # the tilt from the lattice's distortion: the same size as Vernier's 3-D option
+    # (beta, gamma = -0.1780, +0.1248 rad), whose two angles are ours exchanged, one negated,
+    # on the minus side of the mirror: (gamma, -beta) = (-0.1802, +0.1227) here
+    assert res.tilt_mirror and max(res.sigma_tilt_rad) < 2e-3
+    assert abs(math.hypot(res.beta_rad, res.gamma_rad) - math.hypot(0.1780, 0.1248)) < 0.003
+    assert abs(-res.gamma_rad - (-0.1780)) < 0.005 and abs(res.beta_rad - 0.1248) < 0.005
+    # The image is in perspective: decoded so, its far side tells the sign, the minus side,
+    # where Vernier's (beta, gamma) are our (gamma, -beta)
+    proj = decode_pattern(img, period_um=140.0, code_bits=8, projective=True)
+    assert proj.decoded and not proj.tilt_mirror
+    assert abs(proj.gamma_rad - (-0.1780)) < 0.005 and abs(-proj.beta_rad - 0.1248) < 0.005
+
+
+def _raised_cosine_dots(spec, pose, size, pixel_um):
+    """The Vernier library's own rendering of a megarena (FACTS-megarena section 1): each
+    present dot a raised-cosine blob (1 + cos 2 pi x / P)(1 + cos 2 pi y / P) / 4 over its
+    P x P cell, point-sampled at the pixel centres."""
+    from holopose.pattern.code import site_sequence
+    from holopose.pattern.frame import camera_to_pattern
+    p = spec.period_um
+    v, u = np.mgrid[0:size, 0:size].astype(np.float64)
+    xp, yp = camera_to_pattern(pose, (u - size // 2) * pixel_um, (v - size // 2) * pixel_um)
+    i, j = np.round(xp / p).astype(np.int64), np.round(yp / p).astype(np.int64)
+    s = site_sequence(spec.code_bits)
+    inside = (i >= 0) & (i < len(s)) & (j >= 0) & (j < len(s))
+    ic, jc = np.clip(i, 0, len(s) - 1), np.clip(j, 0, len(s) - 1)
+    present = inside & (s[ic] == 1) & (s[jc] == 1) & ~((i % 3 == 0) & (j % 3 == 0))
+    blob = (1 + np.cos(2 * np.pi * (xp - i * p) / p)) * (1 + np.cos(2 * np.pi * (yp - j * p) / p))
+    return present * blob / 4
+
+
+@pytest.mark.parametrize("bits, period_um, period_px", [
+    (4, 3.0, 6.0), (5, 20.0, 7.5), (6, 9.0, 9.3), (7, 50.0, 11.0), (8, 140.0, 9.3),
+    (9, 4.0, 8.0), (10, 9.0, 6.5), (11, 2.5, 12.0), (12, 9.0, 14.7)])
+def test_any_megarena_decodes_bright_dark_and_raised_cosine_dots(bits, period_um, period_px):
+    """Every code depth 4..12 at periods of 2.5 to 140 um and 6 to 15 px, over the whole of its
+    pattern (L = 3 (2^N + N - 2) sites, 54 for N = 4) and the full circle: bright square dots,
+    dark ones (the same image inverted), and the Vernier renderer's raised-cosine blobs, each
+    in a view of 3(N + 1) + 6 periods (128 px for N = 4), to 1/500 of a period."""
+    from holopose.optics.setup import PatternSpec
+    from holopose.pattern.code import sites_per_axis
+    from holopose.pattern.render import render_dots
+    spec = PatternSpec(code_bits=bits, period_um=period_um, dot_size_um=period_um / 2)
+    length = sites_per_axis(bits)
+    assert length == 3 * (2 ** bits + bits - 2)
+    size = int(math.ceil((3 * (bits + 1) + 6) * period_px / 16) * 16)
+    pixel = period_um / period_px
+    rng = np.random.default_rng(bits)
+    half = 0.75 * size * pixel            # the view's corners stay on the pattern
+    pose = Pose(x_um=float(rng.uniform(half, length * period_um - half)),
+                y_um=float(rng.uniform(half, length * period_um - half)),
+                alpha_rad=float(rng.uniform(-math.pi, math.pi)))
+    dots = render_dots(spec, pose, shape=(size, size), pixel_um=pixel, band_cpp=0.5).numpy()
+    images = {"bright": 0.2 + dots, "dark": 1.2 - dots,
+              "raised cosine": 0.1 + _raised_cosine_dots(spec, pose, size, pixel)}
+    for name, img in images.items():
+        res = decode_pattern(img, period_um=period_um, code_bits=bits)
+        assert res.decoded, (name, res.reason)
+        assert abs(res.x_um - pose.x_um) < 2e-3 * period_um, name
+        assert abs(res.y_um - pose.y_um) < 2e-3 * period_um, name
+        assert abs(wrap(res.alpha_rad - pose.alpha_rad)) < 1e-3, name
+        assert res.pixel_um == pytest.approx(pixel, rel=1e-3)
+        assert res.details["polarity"] == (-1 if name == "dark" else 1)
+
+
+def test_bench_xy_times_square_and_tilted_views():
+    """`holopose bench xy` decodes every view it times (square and tilted, image and field)
+    and reports the tilted / square ratio (a benchmark: no time is asserted)."""
+    from holopose.bench import bench_xy
+    rec = bench_xy(size=640, repeats=1, threads=1)
+    for label in ("image", "field"):
+        assert rec[f"{label}_tilted_tilts_allowed_s"] > 0
+        assert rec[f"{label}_tilted_over_square"] > 0
+        assert max(abs(e) for e in rec[f"{label}_error_nm"]) < 20
+
+
+@pytest.mark.parametrize("change", [(0.02, -0.012), (-0.015, 0.04)])
+def test_a_view_in_mild_perspective_decodes_with_projective(frame, change):
+    """A view whose scale changes by a few per cent across it (a lens close to a tilted
+    target): the affine lattice misreads the code towards the edges and refuses; with
+    projective=True the lobes' phases get quadratic terms, the code is sampled along the curved
+    lattice, and the centre's absolute position is right to 0.1 um."""
+    from holopose.simulate.views import perspective
+    pose, u = frame
+    img = np.abs(perspective(u, (512, 512), 768, change)) ** 2
+    assert not decode_pattern(img, period_um=P, code_bits=N).decoded
+    res = decode_pattern(img, period_um=P, code_bits=N, projective=True)
+    assert res.decoded, res.reason
+    truth = truth_for_window(SETUP, pose, (128, 128, 768, 768))
+    assert abs(res.x_um - truth.x_um) < 0.1 and abs(res.y_um - truth.y_um) < 0.1
+    assert abs(wrap(res.alpha_rad - truth.alpha_rad)) < 5e-4
+    assert res.details["lattice"].curvature is not None
+
+
+@pytest.mark.parametrize("beta, gamma, distance_px", [(0.12, 0.18, 16000.0),
+                                                      (-0.15, 0.05, 30000.0)])
+def test_perspective_tells_the_tilt_s_sign(frame, beta, gamma, distance_px):
+    """A tilted target seen by a pinhole camera: its far side looks smaller. projective=True
+    measures that scale gradient, which points to the far side, and reports the tilt with its
+    sign (tilt_mirror False); the same view seen orthographically keeps the mirror open."""
+    from holopose.simulate.views import foreshorten
+    pose, u = frame
+    seen = np.abs(foreshorten(u, (512, 512), 640, beta, gamma, distance_px=distance_px)) ** 2
+    res = decode_pattern(seen, period_um=P, code_bits=N, projective=True)
+    assert res.decoded, res.reason
+    assert not res.tilt_mirror
+    assert abs(res.beta_rad - beta) < 3 * res.sigma_tilt_rad[0]
+    assert abs(res.gamma_rad - gamma) < 3 * res.sigma_tilt_rad[1]
+    per = res.details["perspective"]
+    assert per["decided"] and 0.7 < per["distance_px"] / distance_px < 1.4
+    flat = np.abs(foreshorten(u, (512, 512), 640, beta, gamma)) ** 2
+    assert decode_pattern(flat, period_um=P, code_bits=N, projective=True).tilt_mirror
+
+
+def test_views_of_every_kind_rebuild_one_by_one():
+    """view_at rebuilds view k of a run with every kind (tilted and perspective views among
+    them) as the run made it, whatever came before it."""
+    from holopose.simulate.views import DEGRADATIONS, PERSPECTIVE, TILTED
+    kinds = DEGRADATIONS + (TILTED, PERSPECTIVE)
+    small = hp.SetUp.default()
+    run = list(random_views(small, 14, seed=4, kinds=kinds, sizes=(640,), small_sizes=(256,)))
+    for k in (9, 13):
+        alone = view_at(small, 4, k, kinds=kinds, sizes=(640,), small_sizes=(256,))
+        assert alone.kind == run[k].kind and alone.truth == run[k].truth
+        assert np.array_equal(alone.data, run[k].data)

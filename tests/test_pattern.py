@@ -107,6 +107,38 @@ def test_analytic_rendering_is_exact_and_supersampling_converges():
     assert float(full.sum()) == pytest.approx(n * 4.5 ** 2 / PIX ** 2, rel=1e-4)
 
 
+def test_a_tilted_render_is_the_foreshortened_pattern():
+    """A tilted target (beta, gamma) is rendered seen orthographically: camera = M^-1 Rot(alpha)
+    (pattern - (X, Y)), M the symmetric root of I + t t^T. The analytic render and the
+    supersampled one agree; the surface length that a camera step d spans is
+    sqrt(|d|^2 + (t . d)^2); and the lattice frequencies are M Rot(alpha) e / P."""
+    from holopose.pattern.frame import camera_matrix, camera_to_pattern, surface_metric_root
+    pose = hp.Pose(x_um=40_000.3, y_um=51_000.7, alpha_rad=0.7, beta_rad=0.3, gamma_rad=-0.2)
+    t = np.array([math.tan(0.3), math.tan(-0.2)])
+    m = surface_metric_root(0.3, -0.2)
+    assert np.allclose(m @ m, np.eye(2) + np.outer(t, t)) and np.allclose(m, m.T)
+    d = np.array([3.0, -5.0])
+    xp, yp = camera_to_pattern(pose, np.array([d[0], 0.0]), np.array([d[1], 0.0]))
+    assert math.hypot(xp[0] - xp[1], yp[0] - yp[1]) == pytest.approx(
+        math.sqrt(d @ d + (t @ d) ** 2), rel=1e-12)
+    shape, band = (256, 256), 0.25
+    exact = render_dots(PS, pose, shape=shape, pixel_um=PIX, band_cpp=band)
+    ss = render_dots(PS, pose, shape=shape, pixel_um=PIX, band_cpp=band, method="supersample",
+                     supersample=8)
+    inner = (slice(64, 192), slice(64, 192))
+    assert float((ss - exact)[inner].norm() / exact[inner].norm()) < 0.015
+    # The lattice the decoder's spectral fit sees: the frequencies of pattern x and y.
+    from holopose.pattern.lattice import measure_lattice
+    big = render_dots(PS, pose, shape=(512, 512), pixel_um=PIX, band_cpp=0.3)
+    lat = measure_lattice(big - big.mean(), max_tilt_rad=0.45)
+    assert lat.found, lat.reason
+    a_inv_t = np.linalg.inv(camera_matrix(pose)).T * PIX / 9.0      # cycles/px
+    expected = [a_inv_t[:, 0], a_inv_t[:, 1]]
+    for g in lat.g:
+        err = min(np.hypot(*(np.array(g) - s * e)) for e in expected for s in (1, -1))
+        assert err < 1e-5
+
+
 def test_reflectance_values_and_tilt():
     pose = hp.Pose(x_um=(3 * 1500 + 2) * 9.0, y_um=(3 * 1500 + 2) * 9.0)
     r = render_reflectance(PS, pose, shape=(64, 64), pixel_um=PIX, wavelength_um=0.675)

@@ -29,7 +29,11 @@ def test_small_angle_uses_the_learned_z():
     assert abs(res.z_um - pose.z_um) < 10.0
     # A Z error of a few um moves the image by dz tan(2 tilt): nanometres here.
     assert abs(res.x_um - pose.x_um) < 0.05 and abs(res.y_um - pose.y_um) < 0.05
-    assert set(res.times_ms) == {"z", "reconstruct", "decode", "total"}
+    assert set(res.times_ms) == {"z", "tilt", "reconstruct", "decode", "total"}
+    # the tilt from the phase ramp, sign and all
+    assert res.tilt_method == "ramp" and not res.tilt_mirror
+    assert abs(res.beta_rad - pose.beta_rad) < 3 * res.sigma_tilt_rad[0]
+    assert abs(res.gamma_rad - pose.gamma_rad) < 3 * res.sigma_tilt_rad[1]
 
 
 def test_a_model_says_when_the_set_up_is_not_its_own():
@@ -89,3 +93,39 @@ def test_no_pattern_no_pose():
 def test_bad_setup():
     with pytest.raises(TypeError, match="SetUp"):
         measure_pose(np.zeros((128, 128)), "default")
+
+
+@pytest.mark.parametrize("beta, gamma, z_method", [(0.03, -0.02, "talbot"),
+                                                   (-0.012, 0.04, "classical")])
+def test_the_tilt_from_the_phase_ramp_resolves_the_lattice_mirror(beta, gamma, z_method):
+    """A hologram of a target tilted by tens of mrad (foreshortened and with its phase ramp):
+    measure_pose reports beta, gamma from the ramp, sign and all, within their stated
+    uncertainty (a few urad); the lattice's distortion, measured on the same frame, agrees up to
+    its mirror, and the ramp says which side of the mirror is right."""
+    pose = hp.Pose(x_um=52_345.6, y_um=61_234.5, z_um=-18.0, alpha_rad=2.4, beta_rad=beta,
+                   gamma_rad=gamma)
+    holo = hp.simulate_hologram(SETUP, pose, seed=11)
+    res = measure_pose(holo, SETUP, z_method=z_method, z_range_um=(-40.0, 40.0))
+    assert res.decoded, res.reason
+    assert abs(res.x_um - pose.x_um) < 0.05 and abs(res.y_um - pose.y_um) < 0.05
+    assert res.tilt_method == "ramp" and not res.tilt_mirror
+    sb, sg = res.sigma_tilt_rad
+    assert 0 < sb < 2e-5 and 0 < sg < 2e-5
+    assert abs(res.beta_rad - beta) < 3 * sb and abs(res.gamma_rad - gamma) < 3 * sg
+    # the lattice alone: the same tilt, or its mirror
+    from holopose.pose.spectral import AbsoluteMeter
+    pp = AbsoluteMeter(SETUP).measure(holo).pattern
+    assert pp.tilt_mirror
+    side = 1.0 if pp.beta_rad * res.beta_rad + pp.gamma_rad * res.gamma_rad > 0 else -1.0
+    assert side == (1.0 if beta > 0 else -1.0)
+    assert abs(side * pp.beta_rad - beta) < 3 * pp.sigma_tilt_rad[0]
+    assert abs(side * pp.gamma_rad - gamma) < 3 * pp.sigma_tilt_rad[1]
+
+
+def test_a_tilt_that_sends_the_wave_out_of_the_pupil_is_refused():
+    """At 0.12 rad the specular wave leaves the objective (2 tilt > NA = 0.2): no pose, and the
+    reason says that no lattice was found, rather than a wrong one."""
+    pose = hp.Pose(x_um=52_345.6, y_um=61_234.5, z_um=5.0, alpha_rad=0.4, beta_rad=0.12)
+    res = measure_pose(hp.simulate_hologram(SETUP, pose, seed=2), SETUP)
+    assert not res.decoded and res.reason
+    assert math.isnan(res.x_um)

@@ -9,7 +9,11 @@ import pytest
 
 from holopose.report import (DEFAULT_THRESHOLDS, compare_to_truth, make_report, pose_stats,
                              summary_text)
-from holopose.track.records import POSE_COLUMNS, TRUTH_COLUMNS
+from holopose.track.records import POSE_COLUMNS, TILT_COLUMNS, TRUTH_COLUMNS
+
+#: The columns of a holopose-poses-1 file (holopose 0.1, no tilt columns): the rows below are
+#: written so, which also checks that reports read such files.
+V1_COLUMNS = [c for c in POSE_COLUMNS if c not in TILT_COLUMNS]
 
 N = 20
 UNDECODED = 7
@@ -26,7 +30,7 @@ def _write_files(tmp_path, *, times=True):
     """Poses with planted errors: X +-10 nm (alternating), Y +5 nm, Z +0.05 um, alpha
     +20 urad; frame 12 has X +200 nm and Z +0.5 um; frame 7 is lost."""
     truth = _truth_rows()
-    lines = ["# format: holopose-poses-1", "# units: um, rad, ms", ",".join(POSE_COLUMNS)]
+    lines = ["# format: holopose-poses-1", "# units: um, rad, ms", ",".join(V1_COLUMNS)]
     for k, x, y, z, a in truth:
         if k == UNDECODED:
             lines.append(f"{k},{k * 0.04},nan,nan,nan,nan,0,lost,nan,nan,"
@@ -134,9 +138,9 @@ def test_jumps_flag_one_wrong_frame_not_its_neighbours_or_a_step():
     ("", "empty"),
     ("# only a comment\n", "empty"),
     ("frame,x_um,y_um\n0,1,2\n", "missing column"),
-    (",".join(POSE_COLUMNS) + "\n", "no data rows"),
-    (",".join(POSE_COLUMNS) + "\n0,0,abc,1,1,0,1,track,nan,nan,nan,\n", "must be a number"),
-    (",".join(POSE_COLUMNS) + "\n0,0,1,1\n", "fields, expected"),
+    (",".join(V1_COLUMNS) + "\n", "no data rows"),
+    (",".join(V1_COLUMNS) + "\n0,0,abc,1,1,0,1,track,nan,nan,nan,\n", "must be a number"),
+    (",".join(V1_COLUMNS) + "\n0,0,1,1\n", "fields, expected"),
 ])
 def test_malformed_csv(tmp_path, text, match):
     path = tmp_path / "bad.csv"
@@ -158,7 +162,7 @@ def test_hologram_panel(tmp_path, code_bits, decoded):
     pose = hp.Pose(x_um=200.0, y_um=250.0, z_um=20.0, alpha_rad=0.05)
     holo = simulate_hologram(setup, pose, seed=1)
     poses = tmp_path / "p.csv"
-    poses.write_text(",".join(POSE_COLUMNS) + "\n"
+    poses.write_text(",".join(V1_COLUMNS) + "\n"
                      "0,0,200.0,250.0,20.0,0.05,1,acquire,nan,nan,30.0,\n")
     res = make_report(poses, tmp_path / "r", hologram=holo, setup=setup, pose_index=0)
     assert res["paths"]["hologram"].stat().st_size > 0

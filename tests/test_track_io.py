@@ -376,9 +376,33 @@ def sample_records(n: int = 4) -> list[dict]:
             continue
         out.append({"frame": k, "t_s": k * 0.04, "x_um": 55000.123456 + k,
                     "y_um": np.float64(-12.5), "z_um": 3.25 * k, "alpha_rad": 0.05,
-                    "decoded": np.int64(1), "mode": "acquire" if k == 0 else "track",
-                    "sigma_xy_um": 0.01, "sigma_z_um": 0.2, "time_ms": 12.0, "note": ""})
+                    "beta_rad": 0.0123 - 1e-4 * k, "gamma_rad": -0.004, "decoded": np.int64(1),
+                    "mode": "acquire" if k == 0 else "track", "sigma_xy_um": 0.01,
+                    "sigma_z_um": 0.2, "sigma_tilt_rad": 5e-6, "time_ms": 12.0, "note": ""})
     return out
+
+
+def test_pose_files_of_format_1_read_with_nan_tilts(tmp_path):
+    """holopose 0.1 wrote holopose-poses-1 files without the tilt columns: they still read,
+    the tilts NaN; a file of an unknown format is refused by name."""
+    from holopose.track.records import TILT_COLUMNS
+    old_cols = [c for c in POSE_COLUMNS if c not in TILT_COLUMNS]
+    rec = sample_records(1)[0]
+    row = ",".join("" if c == "note" else str(rec[c]) for c in old_cols)
+    (tmp_path / "old.csv").write_text("# holopose-poses-1\n# units: x_um=um\n"
+                                      + ",".join(old_cols) + "\n" + row + "\n")
+    table = read_poses(tmp_path / "old.csv")
+    assert list(table) == list(POSE_COLUMNS)
+    assert table["x_um"][0] == pytest.approx(rec["x_um"])
+    assert all(math.isnan(table[c][0]) for c in TILT_COLUMNS)
+    head = {"format": "holopose-poses-1", "units": {}, "columns": old_cols}
+    body = {c: (int(rec[c]) if c in ("frame", "decoded") else rec[c]) for c in old_cols}
+    (tmp_path / "old.jsonl").write_text(json.dumps(head) + "\n" + json.dumps(body) + "\n")
+    table = read_poses(tmp_path / "old.jsonl")
+    assert table["z_um"][0] == 0.0 and math.isnan(table["beta_rad"][0])
+    (tmp_path / "future.csv").write_text("# holopose-poses-9\n" + ",".join(old_cols) + "\n")
+    with pytest.raises(ValueError, match="holopose-poses-9 file; expected holopose-poses-2"):
+        read_poses(tmp_path / "future.csv")
 
 
 def assert_same_records(table: dict, records: list[dict]) -> None:
@@ -485,7 +509,7 @@ def test_read_poses_refuses_other_files(tmp_path):
     with pytest.raises(ValueError, match=FORMAT):
         read_poses(tmp_path / "junk.csv")
     write_truth(tmp_path / "truth.csv", lissajous_poses(2))
-    with pytest.raises(ValueError, match="holopose-truth-1 file; expected holopose-poses-1"):
+    with pytest.raises(ValueError, match="holopose-truth-1 file; expected holopose-poses-2"):
         read_poses(tmp_path / "truth.csv")
     with CsvSink(tmp_path / "p.csv") as sink:
         for r in sample_records(3):

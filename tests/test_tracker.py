@@ -38,6 +38,11 @@ def test_tracks_a_lissajous_path_with_rereads():
     dz = [abs(r.z_um - p.z_um) for r, p in zip(out, poses)]
     da = [abs(math.remainder(r.alpha_rad - p.alpha_rad, 2 * math.pi)) for r, p in zip(out, poses)]
     assert max(dx + dy) < 0.02 and max(dz) < 0.3 and max(da) < 1e-4
+    # every frame's tilt (the path's 1 and -0.5 mrad) from its phase ramp, within its sigma
+    for r, p in zip(out, poses):
+        assert 0 < r.sigma_tilt_rad < 1e-5
+        assert abs(r.beta_rad - p.beta_rad) < 3 * r.sigma_tilt_rad
+        assert abs(r.gamma_rad - p.gamma_rad) < 3 * r.sigma_tilt_rad
     assert tracker.rereads_corrected == 0
     rec = out[5].to_record()
     assert set(rec) == set(hp.track.POSE_COLUMNS) and rec["decoded"] == 1

@@ -234,9 +234,54 @@ def bench_xy(*, size: int = 1024, repeats: int = 21, threads: int | None = None,
         results[f"{name}_ratio_to_fft2"] = med / fft_s
         results[f"{name}_error_nm"] = [(res.x_um - view.truth.x_um) * 1e3,
                                        (res.y_um - view.truth.y_um) * 1e3]
+    results.update(_bench_tilted_xy(setup, pose, size, rng, repeats, fft_s))
     if learned is not None:
         results.update(_bench_learned_xy(setup, learned, repeats))
     return results
+
+
+#: The tilt of bench_xy's tilted views, rad (beta, gamma).
+BENCH_TILT_RAD = (0.15, -0.1)
+
+
+def _bench_tilted_xy(setup: SetUp, pose: Pose, size: int, rng: Any, repeats: int,
+                     fft_s: float) -> dict[str, Any]:
+    """Decode time of square and tilted (``BENCH_TILT_RAD``) views of one size, both decoded
+    with tilts allowed (max_tilt_rad 0.25), interleaved; and the ratio tilted / square."""
+    import numpy as np
+
+    from holopose.pattern.decode import decode_pattern
+    from holopose.simulate.hologram import infocus_field
+    from holopose.simulate.views import degrade, foreshorten, truth_for_window
+    full = int(size * 1.3) // 2 * 2
+    frame = setup.replace(shape=(full, full))
+    u = infocus_field(frame, pose).numpy().astype(np.complex64)
+    c = full // 2
+    truth = truth_for_window(frame, pose, (c - size // 2, c - size // 2, size, size))
+    square = u[c - size // 2:c + size - size // 2, c - size // 2:c + size - size // 2]
+    tilted = foreshorten(u, (c, c), size, *BENCH_TILT_RAD)
+    p, bits = setup.pattern.period_um, setup.pattern.code_bits
+    out: dict[str, Any] = {}
+    for kind in ("clean", "field"):
+        views = {name: degrade(setup, data.copy(), truth, kind, rng=rng).data
+                 for name, data in (("square", square), ("tilted", tilted))}
+        for name, data in views.items():
+            res = decode_pattern(data, period_um=p, code_bits=bits, max_tilt_rad=0.25)
+            if not res.decoded:
+                raise RuntimeError(f"bench {name} {kind} view not decoded: {res.reason}")
+        times: dict[str, list[float]] = {name: [] for name in views}
+        for _ in range(repeats + 2):
+            for name, data in views.items():
+                t0 = time.perf_counter()
+                decode_pattern(data, period_um=p, code_bits=bits, max_tilt_rad=0.25)
+                times[name].append(time.perf_counter() - t0)
+        label = "image" if kind == "clean" else "field"
+        for name, ts in times.items():
+            out[f"{label}_{name}_tilts_allowed_s"] = float(np.median(ts[2:]))
+        out[f"{label}_tilted_over_square"] = (out[f"{label}_tilted_tilts_allowed_s"]
+                                              / out[f"{label}_square_tilts_allowed_s"])
+    out["tilt_rad"] = list(BENCH_TILT_RAD)
+    return out
 
 
 def _bench_learned_xy(setup: SetUp, learned: str, repeats: int) -> dict[str, Any]:

@@ -75,7 +75,13 @@ def bench_xy_cmd(size: int, repeats: int, threads: int | None, learned: str | No
                         f"{rec['image_s'] * 1e3:.1f} ms ({rec['image_ratio_to_fft2']:.1f} x FFT2), "
                         f"field {rec['field_s'] * 1e3:.1f} ms ({rec['field_ratio_to_fft2']:.1f} x"
                         f" FFT2); one complex FFT2 {rec['fft2_s'] * 1e3:.2f} ms (medians of "
-                        f"{repeats})" + extra)
+                        f"{repeats})\ntilted by {rec['tilt_rad']} rad, tilts allowed: image "
+                        f"{rec['image_tilted_tilts_allowed_s'] * 1e3:.1f} ms against "
+                        f"{rec['image_square_tilts_allowed_s'] * 1e3:.1f} ms square "
+                        f"({rec['image_tilted_over_square']:.2f}x), field "
+                        f"{rec['field_tilted_tilts_allowed_s'] * 1e3:.1f} ms against "
+                        f"{rec['field_square_tilts_allowed_s'] * 1e3:.1f} ms "
+                        f"({rec['field_tilted_over_square']:.2f}x)" + extra)
 
 
 @bench.command("pipeline")

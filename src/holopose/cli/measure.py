@@ -65,15 +65,19 @@ def focus(file: str, method: str, crops: int | None, seed: int | None, z_range: 
 @click.option("--learned", default=None, metavar="MODEL", help="FILE is a hologram: read it "
               "with a learned-XY model (e.g. xynet-2) instead of reconstructing it.")
 @click.option("--page", type=int, default=0, show_default=True)
-@click.option("--max-tilt-rad", type=float, default=0.0, show_default=True,
+@click.option("--max-tilt-rad", type=float, default=0.25, show_default=True,
               help="Accept the affine lattice of a target tilted out of plane by up to this "
-                   "(0: square lattices only; a camera image of a tilted target needs it).")
+                   "(0: square lattices only).")
+@click.option("--projective", is_flag=True,
+              help="The view may be in mild perspective (a lens close to a tilted target): fit "
+                   "the lattice with quadratic phases.")
 @_setup_opt
 @_json_opt
 @_friendly
 def decode(file: str, z_um: float | None, period_um: float | None, code_bits: int | None,
            pixel_um: float | None, detect_carrier: bool, learned: str | None, page: int,
-           max_tilt_rad: float, setup_path: str | None, as_json: bool) -> None:
+           max_tilt_rad: float, projective: bool, setup_path: str | None,
+           as_json: bool) -> None:
     """Absolute X, Y and alpha of the megarena pattern in FILE.
 
     FILE: a hologram (with --z-um, or --learned MODEL), an in-focus image, or a complex field
@@ -124,7 +128,7 @@ def decode(file: str, z_um: float | None, period_um: float | None, code_bits: in
             pixel_um = setup.pixel_um
     res = decode_pattern(data, period_um=period_um or setup.pattern.period_um,
                          code_bits=code_bits or setup.pattern.code_bits, pixel_um=pixel_um,
-                         max_tilt_rad=max_tilt_rad)
+                         max_tilt_rad=max_tilt_rad, projective=projective)
     rec = res.to_dict()
     rec.pop("details", None)
     rec["time_ms"] = (time.perf_counter() - t0) * 1e3
@@ -133,6 +137,9 @@ def decode(file: str, z_um: float | None, period_um: float | None, code_bits: in
         text = (f"X = {res.x_um:.4f} um, Y = {res.y_um:.4f} um, alpha = {res.alpha_rad:.6f} rad,"
                 f" pixel {res.pixel_um:.5f} um ({res.bits_read} bits, margin {res.margin:.1f}, "
                 f"{rec['time_ms']:.0f} ms)")
+        if math.isfinite(res.beta_rad):
+            text += "\n  " + _tilt_text(res.beta_rad, res.gamma_rad, res.sigma_tilt_rad,
+                                         "the lattice's distortion", res.tilt_mirror)
     else:
         text = f"not decoded: {res.reason}"
     _emit(as_json, rec, text)
@@ -253,7 +260,7 @@ def twin(frame: str, out: str, seed: int, setup_path: str | None, as_json: bool)
 @_friendly
 def pose(file: str, z_method: str, z_range: str | None, page: int, check_z: bool,
          setup_path: str | None, as_json: bool) -> None:
-    """The pose (X, Y, Z, alpha) of the pattern in one hologram FILE."""
+    """The pose (X, Y, Z, alpha, and the tilts beta, gamma) of the pattern in one hologram FILE."""
     from holopose.io import read_image
     from holopose.pose import measure_pose
     img = read_image(file, page=page)
@@ -265,8 +272,20 @@ def pose(file: str, z_method: str, z_range: str | None, page: int, check_z: bool
             f"{res.alpha_rad:.6f} rad ({res.z_method} Z, {res.bits_read} bits, "
             f"{res.times_ms['total']:.0f} ms)" if res.decoded else
             f"not decoded: {res.reason} (Z = {res.z_um:.3f} um, {res.z_method})")
+    if res.decoded and math.isfinite(res.beta_rad):
+        text += "\n  " + _tilt_text(res.beta_rad, res.gamma_rad, res.sigma_tilt_rad,
+                                     "the phase ramp" if res.tilt_method == "ramp"
+                                     else "the lattice's distortion", res.tilt_mirror)
     if math.isfinite(res.z_check_um):
         text += f"\n  classical Z near it: {res.z_check_um:.3f} um"
     if res.z_note:
         text += f"\n  note: {res.z_note}"
     _emit(as_json, rec, text)
+
+
+def _tilt_text(beta: float, gamma: float, sigma: tuple[float, float], source: str,
+               mirror: bool) -> str:
+    """One line on the out-of-plane tilt, in mrad."""
+    text = (f"tilt beta = {beta * 1e3:.3f} +- {sigma[0] * 1e3:.3f} mrad, gamma = "
+            f"{gamma * 1e3:.3f} +- {sigma[1] * 1e3:.3f} mrad (from {source}")
+    return text + (", or both signs flipped: an image does not tell)" if mirror else ")")

@@ -13,22 +13,58 @@ import torch
 __all__ = ["contrast_image"]
 
 
-def _block_mean(x: torch.Tensor, block: int) -> torch.Tensor:
-    """Local mean by block averaging and bilinear upsampling (cheap low-pass)."""
+def _project_field(x: torch.Tensor, block: int) -> tuple[torch.Tensor, float]:
+    """A complex field (H, W) divided by its local mean and projected on the principal
+    direction of its deviation: (real image (H, W), the direction, rad).
+
+    The division and the projection are one smooth complex weight, conj(m) / |m|^2 times the
+    direction's conjugate, computed on the block grid of the local mean m and upsampled
+    bilinearly: the field is then read once more, out = Re(u w) (complex arithmetic is slower
+    on the CPU than real products, so real and imaginary parts are kept apart).
+    """
     h, w = x.shape
+    parts = torch.view_as_real(x)                       # (H, W, 2), no copy
     bh, bw = max(1, h // block), max(1, w // block)
-    trimmed = x[: bh * block, : bw * block] if h >= block and w >= block else x
     if h >= block and w >= block:
-        small = trimmed.reshape(bh, block, bw, block).mean(dim=(1, 3))
+        m = parts[: bh * block, : bw * block].reshape(bh, block, bw, block, 2).mean(dim=(1, 3))
     else:
-        small = x.mean().reshape(1, 1)
-    if small.is_complex():
-        parts = torch.stack([small.real, small.imag])[None]
-        up = torch.nn.functional.interpolate(parts, size=(h, w), mode="bilinear",
-                                             align_corners=False)[0]
-        return torch.complex(up[0], up[1])
-    return torch.nn.functional.interpolate(small[None, None], size=(h, w), mode="bilinear",
-                                           align_corners=False)[0, 0]
+        m = parts.reshape(-1, 2).mean(0).reshape(1, 1, 2)
+    mr, mi = m[..., 0], m[..., 1]
+    power = mr * mr + mi * mi
+    top = float(power.max())
+    if top == 0.0:
+        raise ValueError("image_or_field is zero everywhere: nothing to decode")
+    # Blocks with no light at all: weight 1 / sqrt(top) (a flat, dark patch stays dark).
+    keep = power > 1e-24 * top
+    mr = torch.where(keep, mr, torch.full_like(mr, math.sqrt(top)))
+    mi = torch.where(keep, mi, torch.zeros_like(mi))
+    inv = 1.0 / (mr * mr + mi * mi)
+    wr, wi = mr * inv, -mi * inv                        # conj(m) / |m|^2
+
+    ur, ui = parts[..., 0], parts[..., 1]
+    # The direction, from a subsample of the normalised field n = u w, w taken from each
+    # sample's own block (the direction is a statistic of the whole field: the bilinear
+    # weight would move it by nothing that matters, at a full-frame pass's cost).
+    step = max(1, (h * w) // 65536)
+    idx = torch.arange(0, h * w, step)
+    rows = (idx // w).clamp(max=bh * block - 1) // block
+    cols = (idx % w).clamp(max=bw * block - 1) // block
+    sr_u, si_u = ur.flatten()[idx], ui.flatten()[idx]
+    sr_w, si_w = wr[rows, cols], wi[rows, cols]
+    nr = sr_u * sr_w - si_u * si_w
+    ni = sr_u * si_w + si_u * sr_w
+    nr, ni = nr - nr.mean(), ni - ni.mean()
+    cov = torch.tensor([[float((nr * nr).mean()), float((nr * ni).mean())],
+                        [float((nr * ni).mean()), float((ni * ni).mean())]])
+    _, evecs = torch.linalg.eigh(cov)
+    cr, ci = float(evecs[0, 1]), float(evecs[1, 1])
+    # Re(u w (cr - i ci)) = ur a + ui b, a = wr cr + wi ci, b = wr ci - wi cr: linear in w,
+    # so a and b are formed on the block grid and upsampled (bilinear is linear).
+    ab = torch.nn.functional.interpolate(
+        torch.stack([wr * cr + wi * ci, wr * ci - wi * cr])[None], size=(h, w),
+        mode="bilinear", align_corners=False)[0]
+    out = ur * ab[0] + ui * ab[1]
+    return out - out.mean(), math.atan2(ci, cr)
 
 
 def contrast_image(image_or_field: Any) -> tuple[torch.Tensor, dict[str, Any]]:
@@ -62,43 +98,19 @@ def contrast_image(image_or_field: Any) -> tuple[torch.Tensor, dict[str, Any]]:
         raise ValueError(f"image_or_field must be 2-D (H, W), got shape {tuple(x.shape)}")
     if x.dtype == torch.bool:
         raise TypeError("image_or_field must be real or complex numbers, got bool")
-    if x.is_complex():
-        finite = torch.isfinite(torch.view_as_real(x))
-    elif x.is_floating_point():
-        finite = torch.isfinite(x)
-    else:
-        finite = torch.ones((), dtype=torch.bool)
-    if not bool(finite.all()):
-        raise ValueError(f"image_or_field contains {int((~finite).sum())} NaN or infinite "
-                         "value(s)")
+    if x.is_complex() or x.is_floating_point():
+        # One reduction says whether all is finite (a NaN or an infinity makes the sum so);
+        # the element-wise check only runs then, to count them (or to clear an overflow).
+        flat = torch.view_as_real(x) if x.is_complex() else x
+        if not math.isfinite(float(flat.sum(dtype=torch.float64))):
+            finite = torch.isfinite(flat)
+            if not bool(finite.all()):
+                raise ValueError(f"image_or_field contains {int((~finite).sum())} NaN or "
+                                 "infinite value(s)")
     block = 32 if min(x.shape) >= 256 else 16
     if x.is_complex():
         info["kind"] = "complex"
-        # Real arithmetic throughout: complex64 division and reductions are several times
-        # slower on the CPU, and only the projection is needed.
-        parts = torch.view_as_real(x.to(torch.complex64)).permute(2, 0, 1).contiguous()
-        ur, ui = parts[0], parts[1]
-        mr, mi = _block_mean(ur, block), _block_mean(ui, block)
-        power = mr * mr + mi * mi
-        top = float(power.max())
-        if top == 0.0:
-            raise ValueError("image_or_field is zero everywhere: nothing to decode")
-        keep = power > 1e-24 * top
-        mr = torch.where(keep, mr, torch.full_like(mr, math.sqrt(top)))
-        mi = torch.where(keep, mi, torch.zeros_like(mi))
-        inv = 1.0 / (mr * mr + mi * mi)
-        nr = (ur * mr + ui * mi) * inv
-        ni = (ui * mr - ur * mi) * inv
-        nr = nr - nr.mean()
-        ni = ni - ni.mean()
-        step = max(1, nr.numel() // 65536)
-        sr, si = nr.flatten()[::step], ni.flatten()[::step]
-        cov = torch.tensor([[float((sr * sr).mean()), float((sr * si).mean())],
-                            [float((sr * si).mean()), float((si * si).mean())]])
-        evals, evecs = torch.linalg.eigh(cov)
-        cr, ci = float(evecs[0, 1]), float(evecs[1, 1])
-        info["direction_rad"] = math.atan2(ci, cr)
-        out = cr * nr + ci * ni
+        out, info["direction_rad"] = _project_field(x.to(torch.complex64), block)
     else:
         info["kind"] = "real"
         # No envelope normalisation is needed: a slowly varying gain multiplies the lobes'

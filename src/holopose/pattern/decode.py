@@ -44,10 +44,15 @@ from holopose.pattern.lattice import COMBINED_LOBES, Lattice, log_parabola_offse
 from holopose.pattern.reading import (BIT_OUTLIER_FLOOR, BIT_OUTLIER_PER_WEAK_BIT,
                                       VISIBLE_RUN, WEAK_BIT, _axis_bits, _in_runs, _orient,
                                       _p_wrong, _search, _thumbnails, min_view_periods)
-from holopose.pattern.tilt import lattice_tilt
+from holopose.pattern.tilt import PERSPECTIVE_SIGNIFICANCE, lattice_tilt, perspective_gradient
 
 __all__ = ["Lattice", "PatternPose", "measure_lattice", "decode_pattern", "contrast_image",
-           "lattice_tilt", "log_parabola_offset", "min_view_periods"]
+           "lattice_tilt", "log_parabola_offset", "min_view_periods", "DEFAULT_MAX_TILT_RAD"]
+
+#: The out-of-plane tilt whose affine lattice the decoder accepts by default, rad: 2,000 views
+#: of ``benchmarks/xy_stress.py --tilted`` (seed 2) gave no wrong decode with it, and the same
+#: decode rates on untilted views as square lattices only (docs: results/xy.md).
+DEFAULT_MAX_TILT_RAD = 0.25
 
 
 @dataclass(frozen=True)
@@ -72,6 +77,15 @@ class PatternPose:
         index: absolute site indices (i, j) of the site nearest the centre (None unless decoded).
         sigma_um: 1-sigma uncertainty of (x, y) from the phase fits' residuals, um.
         sigma_alpha_rad: 1-sigma uncertainty of alpha, rad.
+        beta_rad, gamma_rad: the target's out-of-plane tilt (DESIGN.md section 2: the height
+            grows as tan(beta) along image +x, tan(gamma) along +y), rad, from the lattice's
+            distortion (:func:`lattice_tilt`); known whenever the lattice is (NaN otherwise),
+            up to the mirror: (-beta, -gamma) gives the same image, and the pair with
+            beta >= 0 is reported while ``tilt_mirror`` is True.
+        sigma_tilt_rad: 1-sigma uncertainty of (beta, gamma), rad, from the lattice vectors'.
+        tilt_mirror: True when the tilt's sign is not known: always from an affine view; a
+            view in perspective decoded with ``projective=True`` may tell (the far side looks
+            smaller, ``details["perspective"]``).
         details: per-axis bits, margins, polarity, lattice and timings.
     """
 
@@ -88,12 +102,17 @@ class PatternPose:
     index: tuple[int, int] | None = None
     sigma_um: tuple[float, float] = (float("nan"), float("nan"))
     sigma_alpha_rad: float = float("nan")
+    beta_rad: float = float("nan")
+    gamma_rad: float = float("nan")
+    sigma_tilt_rad: tuple[float, float] = (float("nan"), float("nan"))
+    tilt_mirror: bool = True
     details: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d["fine_um"] = list(self.fine_um)
         d["sigma_um"] = list(self.sigma_um)
+        d["sigma_tilt_rad"] = list(self.sigma_tilt_rad)
         d["index"] = list(self.index) if self.index is not None else None
         return d
 
@@ -109,13 +128,36 @@ class PatternPose:
         return (-x, -y, alpha)
 
 
+def _perspective_sign(lat: Lattice, tilt: dict[str, float], details: dict[str, Any]
+                      ) -> tuple[float, bool]:
+    """The tilt's sign from the perspective of a projective lattice: +1 or -1 on the reported
+    (beta >= 0) side, and whether the mirror is still open. The scale gradient p points to the
+    far side (:func:`holopose.pattern.tilt.perspective_gradient`); it decides when its
+    component along the tilt is :data:`PERSPECTIVE_SIGNIFICANCE` sigmas from zero."""
+    p, cov = perspective_gradient(lat.g, lat.curvature, lat.sigma_curvature)
+    t = np.array([math.tan(tilt["beta_rad"]), math.tan(tilt["gamma_rad"])])
+    norm = float(np.hypot(*t))
+    if norm == 0.0:
+        return 1.0, True
+    along = float(p @ t) / norm
+    sigma = math.sqrt(max(float(t @ cov @ t), 0.0)) / norm
+    decided = sigma > 0 and abs(along) > PERSPECTIVE_SIGNIFICANCE * sigma \
+        and norm > 2 * math.hypot(tilt["sigma_beta_rad"], tilt["sigma_gamma_rad"])
+    details["perspective"] = {"p_per_px": p.tolist(), "along_tilt_per_px": along,
+                              "sigma_per_px": sigma,
+                              "distance_px": norm / abs(along) if along else math.inf,
+                              "decided": decided}
+    return (1.0 if along >= 0 or not decided else -1.0), not decided
+
+
 def decode_pattern(image_or_field: Any, *, period_um: float, code_bits: int,
                    pixel_um: float | None = None, min_bits: int | None = None,
                    min_margin: float = 0.75, max_mismatches: int = 1,
                    min_cell_margin: float = 0.15, pixel_tolerance: float = 0.03,
                    max_sigma_um: float | None = None, max_saturated: float | None = 0.05,
                    max_p_wrong: float = 1e-3, lattice: Lattice | None = None,
-                   max_tilt_rad: float = 0.0) -> PatternPose:
+                   max_tilt_rad: float = DEFAULT_MAX_TILT_RAD,
+                   projective: bool = False) -> PatternPose:
     """Absolute in-plane pose of the megarena pattern in an in-focus image or complex field.
 
     Args:
@@ -145,10 +187,17 @@ def decode_pattern(image_or_field: Any, *, period_um: float, code_bits: int,
             the spectral fit is skipped and only the code is read. Its phases may be known
             modulo pi only: both dot polarities are tried anyway.
         max_tilt_rad: accept the affine lattice of a target tilted out of plane by up to this
-            (see :func:`measure_lattice`); 0 (the default) accepts square lattices only. The
-            position is read in the pattern's own frame (the lattice phases and the code), so
-            it holds for the affine lattice; alpha is the mean direction of the two axes. Not
-            yet checked by the stress test: opt in.
+            (see :func:`measure_lattice`; default :data:`DEFAULT_MAX_TILT_RAD`, 0.25 rad);
+            0 accepts square lattices only. The position is read in the pattern's own frame
+            (the lattice phases and the code), so it holds for the affine lattice; alpha is the
+            mean direction of the two axes. A lattice that no such tilt can give is refused.
+        projective: a view in mild perspective (a camera lens close to a tilted target, whose
+            lattice frequency changes across the view by a few per cent): the lobes' phases are
+            fitted with quadratic terms and the code is sampled along the curved lattice
+            (:func:`measure_lattice`); the pose is that of the centre pixel, where the lattice
+            is the affine one of the tilt. The perspective also tells the tilt's sign when it is
+            strong enough (``tilt_mirror`` False then). Off by default: a microscope is
+            telecentric.
 
     The default thresholds were chosen on a calibration run of ``benchmarks/xy_stress.py``
     (seed 1, 700 views) and checked on a different seed; see the README.
@@ -172,12 +221,15 @@ def decode_pattern(image_or_field: Any, *, period_um: float, code_bits: int,
     h, w = img.shape
     details: dict[str, Any] = {"input": info}
 
+    tilt_fields: dict[str, Any] = {}
+
     def refuse(reason: str, **extra: Any) -> PatternPose:
         details["seconds"] = time.perf_counter() - t0
         return PatternPose(nan, nan, nan, extra.pop("pixel", nan), False,
                            extra.pop("bits", 0), extra.pop("margin", 0.0), reason,
                            period_px=extra.pop("period", nan),
-                           fine_um=extra.pop("fine", (nan, nan)), details=details)
+                           fine_um=extra.pop("fine", (nan, nan)), details=details,
+                           **tilt_fields)
 
     if max_saturated is not None and info.get("saturated", 0.0) > max_saturated:
         return refuse(f"saturated: {100 * info['saturated']:.1f} % of the pixels are at the "
@@ -188,7 +240,7 @@ def decode_pattern(image_or_field: Any, *, period_um: float, code_bits: int,
                       f"3(N+1) = {min_view} periods at the smallest period of 4 px")
     if lattice is None:
         lat = measure_lattice(img, max_period_px=min(40.0, min(h, w) / 4),
-                              max_tilt_rad=max_tilt_rad)
+                              max_tilt_rad=max_tilt_rad, projective=projective)
     elif isinstance(lattice, Lattice):
         lat = lattice
     else:
@@ -197,6 +249,16 @@ def decode_pattern(image_or_field: Any, *, period_um: float, code_bits: int,
     details["lattice"] = lat
     if not lat.found:
         return refuse(lat.reason)
+    # The metric G^T G, hence the tilt, does not depend on which lobe is pattern x, nor on
+    # their signs: known from the lattice alone.
+    tilt = lattice_tilt(*lat.g, [sa * math.hypot(*g) for sa, g in zip(lat.sigma_angle, lat.g)])
+    details["tilt"] = tilt
+    sign, mirror = 1.0, True
+    if lat.curvature is not None and lat.sigma_curvature is not None:
+        sign, mirror = _perspective_sign(lat, tilt, details)
+    tilt_fields.update(beta_rad=sign * tilt["beta_rad"], gamma_rad=sign * tilt["gamma_rad"],
+                       sigma_tilt_rad=(tilt["sigma_beta_rad"], tilt["sigma_gamma_rad"]),
+                       tilt_mirror=mirror)
     period_px = lat.period_px
     measured_pixel = period_um / period_px
     details["t_fine_s"] = time.perf_counter() - t0
@@ -273,7 +335,6 @@ def decode_pattern(image_or_field: Any, *, period_um: float, code_bits: int,
     ax_ = math.atan2(gx[1], gx[0])
     ay_ = math.atan2(gy[1], gy[0]) - math.pi / 2
     alpha = math.remainder(ax_ + 0.5 * math.remainder(ay_ - ax_, 2 * math.pi), 2 * math.pi)
-    details["tilt"] = lattice_tilt(gx, gy)
     fine = (period_um * cx / (2 * math.pi), period_um * cy / (2 * math.pi))
     sigma_um = (period_um * lat.sigma_phase[ax_x] / (2 * math.pi),
                 period_um * lat.sigma_phase[ax_y] / (2 * math.pi))
@@ -317,4 +378,4 @@ def decode_pattern(image_or_field: Any, *, period_um: float, code_bits: int,
     y_um = period_um * i_y + fine[1]
     return PatternPose(x_um, y_um, alpha, measured_pixel, True, bits_read, margin, "",
                        period_px=period_px, fine_um=fine, index=(i_x, i_y), sigma_um=sigma_um,
-                       sigma_alpha_rad=sigma_alpha, details=details)
+                       sigma_alpha_rad=sigma_alpha, details=details, **tilt_fields)

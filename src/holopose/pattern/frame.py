@@ -8,7 +8,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["Pose", "camera_to_pattern", "pattern_to_camera"]
+__all__ = ["Pose", "camera_to_pattern", "pattern_to_camera", "surface_metric_root",
+           "camera_matrix"]
 
 
 @dataclass(frozen=True)
@@ -73,20 +74,45 @@ class Pose:
         return cls(x_um=-x, y_um=-y, alpha_rad=alpha, **rest)
 
 
+def surface_metric_root(beta_rad: float, gamma_rad: float) -> np.ndarray:
+    """M (2, 2): the camera displacement d (um, from the centre pixel) sees the point M d of the
+    tilted target's surface, in-plane, in the camera-aligned frame of that surface.
+
+    The surface z = x tan(beta) + y tan(gamma) seen orthographically: d spans the in-plane
+    length |d|^2 + (t . d)^2, t = (tan beta, tan gamma); M is the symmetric root of I + t t^T,
+    I + (sqrt(1 + |t|^2) - 1) t t^T / |t|^2 (the in-plane frame turned least from the camera's;
+    alpha is measured in it). The identity for an untilted target.
+    """
+    t = np.array([math.tan(beta_rad), math.tan(gamma_rad)])
+    n2 = float(t @ t)
+    k = (math.sqrt(1 + n2) - 1) / n2 if n2 > 0 else 0.0
+    return np.eye(2) + k * np.outer(t, t)
+
+
+def camera_matrix(pose: Pose) -> np.ndarray:
+    """A (2, 2): camera offset = A (pattern point - (X, Y)), A = M^-1 Rot(alpha) (M:
+    :func:`surface_metric_root`). Its transpose maps camera frequencies to pattern ones."""
+    ca, sa = math.cos(pose.alpha_rad), math.sin(pose.alpha_rad)
+    rot = np.array([[ca, -sa], [sa, ca]])
+    if not (pose.beta_rad or pose.gamma_rad):
+        return rot
+    return np.linalg.solve(surface_metric_root(pose.beta_rad, pose.gamma_rad), rot)
+
+
 def pattern_to_camera(pose: Pose, xp_um: np.ndarray, yp_um: np.ndarray
                       ) -> tuple[np.ndarray, np.ndarray]:
     """Pattern-frame points -> camera-frame offsets from the centre pixel (um).
 
-    camera = Rot(alpha) (pattern - (X, Y)).
+    camera = M^-1 Rot(alpha) (pattern - (X, Y)) (:func:`camera_matrix`; M = I untilted).
     """
-    ca, sa = math.cos(pose.alpha_rad), math.sin(pose.alpha_rad)
+    a = camera_matrix(pose)
     dx, dy = np.asarray(xp_um) - pose.x_um, np.asarray(yp_um) - pose.y_um
-    return ca * dx - sa * dy, sa * dx + ca * dy
+    return a[0, 0] * dx + a[0, 1] * dy, a[1, 0] * dx + a[1, 1] * dy
 
 
 def camera_to_pattern(pose: Pose, xc_um: np.ndarray, yc_um: np.ndarray
                       ) -> tuple[np.ndarray, np.ndarray]:
     """Camera-frame offsets from the centre pixel (um) -> pattern-frame points (um)."""
-    ca, sa = math.cos(pose.alpha_rad), math.sin(pose.alpha_rad)
+    b = np.linalg.inv(camera_matrix(pose))
     xc, yc = np.asarray(xc_um), np.asarray(yc_um)
-    return ca * xc + sa * yc + pose.x_um, -sa * xc + ca * yc + pose.y_um
+    return b[0, 0] * xc + b[0, 1] * yc + pose.x_um, b[1, 0] * xc + b[1, 1] * yc + pose.y_um

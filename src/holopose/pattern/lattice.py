@@ -26,7 +26,11 @@ class Lattice:
     sign, is what the code reading tells (4 rotations). ``sigma_phase`` (rad) and
     ``sigma_angle`` (rad) are 1-sigma uncertainties from the plane fits' residuals.
     ``dot_phase`` says that the phases are those of the dot centres modulo 2 pi (as the lobes of
-    the raw hologram give them), not modulo pi as a contrast image's lobes do.
+    the raw hologram give them), not modulo pi as a contrast image's lobes do. ``curvature``:
+    for a view in perspective (``measure_lattice(..., projective=True)``), each lobe's phase
+    has the quadratic terms (a du^2 + b du dv + c dv^2, rad, du, dv the pixel offsets from the
+    centre pixel) given here, (a, b, c) per lobe, with their 1-sigma ``sigma_curvature``; None
+    for an affine lattice.
     """
 
     found: bool
@@ -38,6 +42,8 @@ class Lattice:
     sigma_phase: tuple[float, float] = (float("nan"), float("nan"))
     sigma_angle: tuple[float, float] = (float("nan"), float("nan"))
     dot_phase: bool = False
+    curvature: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
+    sigma_curvature: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
 
     @property
     def period_px(self) -> float:
@@ -75,7 +81,7 @@ def _parabolic(m: torch.Tensor, r: int, c: int) -> tuple[float, float]:
 def measure_lattice(image: torch.Tensor, *, min_period_px: float = 4.0,
                     max_period_px: float = 40.0, min_strength: float = 12.0,
                     refinements: int = 2, diagonals: bool = True,
-                    max_tilt_rad: float = 0.0) -> Lattice:
+                    max_tilt_rad: float = 0.0, projective: bool = False) -> Lattice:
     """The two fundamental lobes of a contrast image (see :func:`contrast_image`).
 
     Args:
@@ -90,6 +96,9 @@ def measure_lattice(image: torch.Tensor, *, min_period_px: float = 4.0,
             then differ by up to 1 / cos(max_tilt) - 1 and their angle depart from 90 deg by
             up to max_tilt^2 / 2 (a tilt about an axis between the lattice axes), each plus
             the square lattice's tolerance (1 % and 0.5 deg). 0: a square lattice only.
+        projective: also fit each fundamental lobe's phase with quadratic terms (a view in
+            mild perspective, whose lattice frequency changes across the view); the
+            combined lobes are then not used. Gives ``Lattice.curvature``.
     """
     h, w = image.shape
     win = _hann(h)[:, None] * _hann(w)[None, :]
@@ -137,8 +146,8 @@ def measure_lattice(image: torch.Tensor, *, min_period_px: float = 4.0,
         for _ in range(refinements):
             (g_col, g_row), *_ = _fit_lobe(spec, h, w, kr, kc)
             kr, kc = g_row * h, g_col * w
-        lobes.append(_fit_lobe(spec, h, w, kr, kc))
-    (g1, c1_, rms1, pow1, sp1, ss1), (g2, c2_, rms2, pow2, sp2, ss2) = lobes
+        lobes.append(_fit_lobe(spec, h, w, kr, kc, quadratic=projective))
+    (g1, c1_, rms1, pow1, sp1, ss1, q1, sq1), (g2, c2_, rms2, pow2, sp2, ss2, q2, sq2) = lobes
     n1, n2 = math.hypot(*g1), math.hypot(*g2)
     cos12 = (g1[0] * g2[0] + g1[1] * g2[1]) / (n1 * n2)
     aspect_tol = 0.01 + (1 / math.cos(max_tilt_rad) - 1 if max_tilt_rad else 0.0)
@@ -152,14 +161,16 @@ def measure_lattice(image: torch.Tensor, *, min_period_px: float = 4.0,
                               f"{math.degrees(math.acos(max(-1, min(1, cos12)))):.1f} deg apart)"
                               + ("" if max_tilt_rad else "; a tilted view needs max_tilt_rad"))
     if g1[0] * g2[1] - g1[1] * g2[0] < 0:
-        g2, c2_ = (-g2[0], -g2[1]), -c2_
-    if diagonals:
+        g2, c2_, q2 = (-g2[0], -g2[1]), -c2_, tuple(-v for v in q2)
+    if diagonals and not projective:
         g1, g2, c1_, c2_ = _with_combined_lobes(spec, h, w, (g1, c1_, pow1), (g2, c2_, pow2),
                                                 math.hypot(*g1))
     # Uncertainties of the two fundamentals alone (conservative when diagonals are used).
     sigma_angle = tuple(ss / (2 * math.pi * math.hypot(*g)) for ss, g in ((ss1, g1), (ss2, g2)))
     return Lattice(True, (g1, g2), (_wrap(c1_), _wrap(c2_)), strengths, (rms1, rms2),
-                   sigma_phase=(sp1, sp2), sigma_angle=sigma_angle)
+                   sigma_phase=(sp1, sp2), sigma_angle=sigma_angle,
+                   curvature=(q1, q2) if projective else None,
+                   sigma_curvature=(sq1, sq2) if projective else None)
 
 
 def _wrap(p: float) -> float:
@@ -225,6 +236,8 @@ class _LobeFit(NamedTuple):
     power: float                 # mean baseband power (weights lobes against each other)
     sigma_phase: float           # 1-sigma uncertainty of the centre phase, rad
     sigma_slope: float           # 1-sigma uncertainty of the phase slope, rad/px
+    quad: tuple[float, float, float] = (0.0, 0.0, 0.0)   # du^2, du dv, dv^2 terms, rad/px^2
+    sigma_quad: tuple[float, float, float] = (0.0, 0.0, 0.0)   # their 1-sigma, rad/px^2
 
 
 def _local_peak(spec: torch.Tensor, h: int, kr: float, kc: float, radius: int = 2,
@@ -234,20 +247,20 @@ def _local_peak(spec: torch.Tensor, h: int, kr: float, kc: float, radius: int = 
     (row index, column, magnitude, median)."""
     if kc < 0:
         kr, kc = -kr, -kc
-    best = (0, 0, -1.0)
-    around = []
-    for dr in range(-context, context + 1):
-        for dc in range(-context, context + 1):
-            r, c = int(round(kr)) + dr, int(round(kc)) + dc
-            if c < 0:
-                r, c = -r, -c
-            if c >= spec.shape[1]:
-                continue
-            m = float(spec[r % h, c].abs())
-            around.append(m)
-            if abs(dr) <= radius and abs(dc) <= radius and m > best[2]:
-                best = (r % h, c, m)
-    return best + (float(np.median(around)),)
+    offsets = torch.arange(-context, context + 1)
+    dr, dc = torch.meshgrid(offsets, offsets, indexing="ij")
+    r, c = int(round(kr)) + dr.flatten(), int(round(kc)) + dc.flatten()
+    flip = c < 0                         # the rfft half plane holds the mirrored bin
+    r, c = torch.where(flip, -r, r), torch.where(flip, -c, c)
+    ok = c < spec.shape[1]
+    near = ((dr.flatten().abs() <= radius) & (dc.flatten().abs() <= radius))[ok]
+    r, c = r[ok] % h, c[ok]
+    m = spec[r, c].abs()
+    if not bool(near.any()):
+        return 0, 0, -1.0, float(np.median(m.numpy())) if len(m) else 0.0
+    # the first maximum in row-major (dr, dc) order, as a scan would find it
+    k = int(torch.argmax(torch.where(near, m, torch.full_like(m, -1.0))))
+    return int(r[k]), int(c[k]), float(m[k]), float(np.median(m.numpy()))
 
 
 def _fundamental_pair(spec: torch.Tensor, h: int, w: int, p1: tuple[int, int],
@@ -285,76 +298,98 @@ def _fundamental_pair(spec: torch.Tensor, h: int, w: int, p1: tuple[int, int],
 
 
 def _fit_lobe(spec: torch.Tensor, h: int, w: int, kr: float, kc: float,
-              band_cpp: float | None = None) -> _LobeFit:
+              band_cpp: float | None = None, quadratic: bool = False) -> _LobeFit:
     """Demodulate one lobe (spectrum crop -> decimated baseband) and fit its phase plane.
 
     ``band_cpp`` sets the pass band (default: the lobe's own frequency; the fundamental's for
-    a diagonal lobe, whose neighbours are as close).
+    a diagonal lobe, whose neighbours are as close). ``quadratic`` adds the terms du^2, du dv,
+    dv^2 to the plane (a lattice in perspective).
     Returns the fit with its uncertainties (see :class:`_LobeFit`).
+
+    In NumPy: the crop is a few thousand samples, where torch's per-operation overhead would
+    cost more than the arithmetic (``spec.numpy()`` shares the tensor's memory).
     """
+    spec_np = spec.numpy() if isinstance(spec, torch.Tensor) else spec
     f = math.hypot(kr / h, kc / w) if band_cpp is None else band_cpp
     # Pass band: Gaussian of sigma f/12 (the code's side lobes sit f/3 away), crop of +-f/3.
     half_r = max(2, int(math.ceil(h * f / 3)))
     half_c = max(2, int(math.ceil(w * f / 3)))
     r0, c0 = int(round(kr)), int(round(kc))
-    rows = torch.arange(r0 - half_r, r0 + half_r) % h
-    cols_signed = torch.arange(c0 - half_c, c0 + half_c)
+    rows_signed = np.arange(r0 - half_r, r0 + half_r)
+    cols_signed = np.arange(c0 - half_c, c0 + half_c)
     # Negative rfft columns are the conjugates of mirrored bins.
-    sub = torch.zeros(2 * half_r, 2 * half_c, dtype=spec.dtype)
-    pos = (cols_signed >= 0) & (cols_signed < spec.shape[1])
-    sub[:, pos] = spec[rows][:, cols_signed[pos]]
+    sub = np.zeros((2 * half_r, 2 * half_c), dtype=np.complex128)
+    pos = (cols_signed >= 0) & (cols_signed < spec_np.shape[1])
+    sub[:, pos] = spec_np[np.ix_(rows_signed % h, cols_signed[pos])]
     neg = cols_signed < 0
-    if bool(neg.any()):
-        mrows = (-torch.arange(r0 - half_r, r0 + half_r)) % h
-        sub[:, neg] = spec[mrows][:, (-cols_signed[neg])].conj()
-    dr = (torch.arange(-half_r, half_r, dtype=torch.float64) + r0 - kr) / h
-    dc = (torch.arange(-half_c, half_c, dtype=torch.float64) + c0 - kc) / w
+    if neg.any():
+        sub[:, neg] = spec_np[np.ix_((-rows_signed) % h, -cols_signed[neg])].conj()
+    dr = (np.arange(-half_r, half_r, dtype=np.float64) + r0 - kr) / h
+    dc = (np.arange(-half_c, half_c, dtype=np.float64) + c0 - kc) / w
     sigma = f / 12
-    gauss = torch.exp(-(dr[:, None] ** 2 + dc[None, :] ** 2) / (2 * sigma ** 2))
-    sub = sub * gauss.to(sub.dtype)
+    sub *= np.exp(-(dr[:, None] ** 2 + dc[None, :] ** 2) / (2 * sigma ** 2))
     # Baseband at the integer bin (r0, c0): ifft of the crop, rolled so that the crop centre is
     # frequency 0; sample (a, b) of it sits at full-frame pixel (a h / M, b w / N).
-    base = torch.fft.ifft2(torch.fft.ifftshift(sub))
+    base = np.fft.ifft2(np.fft.ifftshift(sub))
     mr, mc = base.shape
-    yy = (torch.arange(mr, dtype=torch.float64) * h / mr)[:, None]
-    xx = (torch.arange(mc, dtype=torch.float64) * w / mc)[None, :]
+    yy = (np.arange(mr, dtype=np.float64) * h / mr)[:, None]
+    xx = (np.arange(mc, dtype=np.float64) * w / mc)[None, :]
     # Remove the refined residual frequency, then the phase left is nearly flat.
-    resid = torch.polar(torch.ones(1, dtype=torch.float64),
-                        -2 * math.pi * ((kr - r0) / h * yy + (kc - c0) / w * xx))
-    z = base.to(torch.complex128) * resid
-    wgt = z.abs() ** 2
+    z = base * np.exp(-2j * math.pi * ((kr - r0) / h * yy + (kc - c0) / w * xx))
+    wgt = np.abs(z) ** 2
     power = float(wgt.mean())
-    wgt = wgt / wgt.max()
     # What is left of the lobe's frequency, from the mean phase step between neighbouring
     # samples (robust to wraps and to pattern split into disconnected parts, which no
     # unwrapping can join): remove it, then the phase left is small everywhere.
-    step_c = float(torch.angle((z[:, 1:] * z[:, :-1].conj()).sum())) / (w / mc)
-    step_r = float(torch.angle((z[1:, :] * z[:-1, :].conj()).sum())) / (h / mr)
-    z = z * torch.polar(torch.ones(1, dtype=torch.float64), -(step_c * xx + step_r * yy))
+    step_c = float(np.angle((z[:, 1:] * z[:, :-1].conj()).sum())) / (w / mc)
+    step_r = float(np.angle((z[1:, :] * z[:-1, :].conj()).sum())) / (h / mr)
+    z = z * np.exp(-1j * (step_c * xx + step_r * yy))
     kc, kr = kc + step_c * w / (2 * math.pi), kr + step_r * h / (2 * math.pi)
-    wgt = z.abs() ** 2
+    wgt = np.abs(z) ** 2
     wgt = wgt / wgt.max()
-    ref = z.flatten()[int(torch.argmax(wgt))]
-    phi = torch.angle(z * ref.conj() / ref.abs())
-    du = (xx - w // 2).expand(mr, mc)
-    dv = (yy - h // 2).expand(mr, mc)
+    ref = z.flat[int(np.argmax(wgt))]
+    phi = np.angle(z * (ref.conjugate() / abs(ref)))
     sel = wgt > 1e-3
-    a_mat = torch.stack([du[sel], dv[sel], torch.ones_like(du[sel])], 1)
-    sw = wgt[sel].sqrt()[:, None]
-    sol = torch.linalg.lstsq(a_mat * sw, (phi[sel] * sw.flatten())[:, None]).solution.flatten()
-    res = (phi[sel] - a_mat @ sol) * sw.flatten()
-    rms = float(torch.sqrt((res ** 2).sum() / (wgt[sel].sum())))
+    du = np.broadcast_to(xx - w // 2, (mr, mc))[sel]
+    dv = np.broadcast_to(yy - h // 2, (mr, mc))[sel]
+    columns = [du, dv, np.ones_like(du)]
+    if quadratic:
+        # scaled to the view's half size, for a well-conditioned fit
+        su, sv = du / (w / 2), dv / (h / 2)
+        columns += [su * su, su * sv, sv * sv]
+    a_mat = np.stack(columns, 1)
+    sw = np.sqrt(wgt[sel])
+    aw = a_mat * sw[:, None]
+    # Weighted least squares by the normal equations, whose inverse is also the covariance.
+    normal_inv = np.linalg.inv(aw.T @ aw)
+    phi_sel = phi[sel]
+    start = np.zeros(a_mat.shape[1])
+    if quadratic:
+        # A curved phase wraps towards the view's edges: fit the central half first, take that
+        # model out (its extrapolation is good to well under pi), then fit all of it.
+        inner = (np.abs(du) < w / 4) & (np.abs(dv) < h / 4)
+        if inner.sum() > 4 * a_mat.shape[1]:
+            ai = aw[inner]
+            start = np.linalg.solve(ai.T @ ai, ai.T @ (phi_sel[inner] * sw[inner]))
+            phi_sel = np.angle(np.exp(1j * (phi_sel - a_mat @ start)))
+    sol = start + normal_inv @ (aw.T @ (phi_sel * sw))
+    res = (phi_sel + a_mat @ start - a_mat @ sol) * sw
+    rms = float(math.sqrt(float((res ** 2).sum()) / float(wgt[sel].sum())))
     # Covariance of (a, b, c): residual variance x (A^T W A)^-1, inflated by the
     # oversampling of the decimated baseband (its samples are correlated over the inverse
     # width of the Gaussian pass band).
-    aw = a_mat * sw
-    s2 = float((res ** 2).sum()) / max(1, int(sel.sum()) - 3)
+    s2 = float((res ** 2).sum()) / max(1, int(sel.sum()) - a_mat.shape[1])
     oversampling = (mr * mc) / (4 * math.pi * (sigma * h) * (sigma * w))
-    cov = s2 * max(1.0, oversampling) * torch.linalg.inv(aw.T @ aw)
-    a, b, c = (float(v) for v in sol)
+    cov = s2 * max(1.0, oversampling) * normal_inv
+    a, b, c = (float(v) for v in sol[:3])
+    quad = sigma_quad = (0.0, 0.0, 0.0)
+    if quadratic:
+        scales = ((w / 2) ** 2, (w / 2) * (h / 2), (h / 2) ** 2)
+        quad = tuple(float(sol[3 + k]) / scales[k] for k in range(3))
+        sigma_quad = tuple(math.sqrt(float(cov[3 + k, 3 + k])) / scales[k] for k in range(3))
     g_col = kc / w + a / (2 * math.pi)
     g_row = kr / h + b / (2 * math.pi)
     # Phase at the centre pixel: the carrier's (kr, kc) part plus the fitted offset.
-    phase = c + float(torch.angle(ref)) + 2 * math.pi * (kc / w * (w // 2) + kr / h * (h // 2))
+    phase = c + float(np.angle(ref)) + 2 * math.pi * (kc / w * (w // 2) + kr / h * (h // 2))
     return _LobeFit((g_col, g_row), phase, rms, power, math.sqrt(float(cov[2, 2])),
-                    math.sqrt(0.5 * float(cov[0, 0] + cov[1, 1])))
+                    math.sqrt(0.5 * float(cov[0, 0] + cov[1, 1])), quad, sigma_quad)

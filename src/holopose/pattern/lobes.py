@@ -61,6 +61,8 @@ class LobeMeasurement:
         g: the lattice vectors (g1, g2), each (fx, fy) in cycles/px of the frame, right-handed
             (g1 x g2 > 0 with rows downwards); which one is pattern x is not known here.
         tilt_cpp: the object wave's DC offset from the carrier (the surface tilt), cycles/px.
+        sigma_tilt_cpp: its 1-sigma from the lobes' noise, cycles/px (see
+            :meth:`LobeMeter.tilt_sigma`).
         z_um: the refocus distance Z from the Talbot phases, um (NaN if not measured).
         sigma_z_um: its 1-sigma from the lobes' noise, um.
         z_coarse_um: Z from the code-period lobes alone (NaN when they were not used), um.
@@ -81,6 +83,7 @@ class LobeMeasurement:
     found: bool
     g: tuple[tuple[float, float], tuple[float, float]] = ((math.nan,) * 2, (math.nan,) * 2)
     tilt_cpp: tuple[float, float] = (math.nan, math.nan)
+    sigma_tilt_cpp: tuple[float, float] = (math.nan, math.nan)
     z_um: float = math.nan
     sigma_z_um: float = math.nan
     z_coarse_um: float = math.nan
@@ -160,9 +163,21 @@ class LobeMeter:
         m0 = float(wx.sum() * wy.sum())
         self.m2 = (float((wx * self.u ** 2).sum() * wy.sum()) / m0,
                    float((wy * self.v ** 2).sum() * wx.sum()) / m0)
+        # The same moments of the squared window: the noise of a windowed DFT's moments.
+        w2x, w2y = wx ** 2, wy ** 2
+        self.m2_noise = (float((w2x * self.u ** 2).sum() / w2x.sum()),
+                         float((w2y * self.v ** 2).sum() / w2y.sum()))
         self.u32, self.v32 = self.u.float(), self.v.float()
         self.carrier = np.array(setup.carrier_cpp, dtype=np.float64)
         self.g_nominal = setup.pixel_um / setup.pattern.period_um
+        # The DC (the specular wave) moves with the surface tilt, 2 tan(beta) / lambda: it is
+        # searched wherever the fundamentals around it stay inside the pupil (+-0.05 rad on
+        # the default set-up), and at least +-0.4 of the lattice frequency from the carrier.
+        self.dc_reach_cpp = max(0.4 * self.g_nominal,
+                                setup.passband_radius_cpp - 1.1 * self.g_nominal)
+        #: the largest tilt whose wave the DC search reaches, rad
+        self.max_tilt_rad = math.atan(self.dc_reach_cpp * setup.wavelength_um
+                                      / ((2 if setup.reflection else 1) * setup.pixel_um))
         self.noise_probes = self._noise_probes()
         self.dot_pair_phase = self._dot_pair_phases()
 
@@ -262,7 +277,7 @@ class LobeMeter:
         """The block of FFT bins around the carrier that can hold the DC and the fundamentals."""
         h, w = self.shape
         g0 = self.g_nominal
-        reach = 0.4 * g0 + 1.1 * g0 + 2.0 / min(h, w)
+        reach = self.dc_reach_cpp + 1.1 * g0 + 2.0 / min(h, w)
         ry, rx = int(math.ceil(reach * h)), int(math.ceil(reach * w))
         ky, kx = round(self.carrier[1] * h), round(self.carrier[0] * w)
         rows = torch.arange(ky - ry, ky + ry + 1)
@@ -300,7 +315,7 @@ class LobeMeter:
         rad = torch.sqrt((fx - self.carrier[0]) ** 2 + (fy - self.carrier[1]) ** 2)
         zero = torch.zeros_like(mag)
         cols = mag.shape[1]
-        r, c = divmod(int(torch.argmax(torch.where(rad <= 0.4 * g0, mag, zero))), cols)
+        r, c = divmod(int(torch.argmax(torch.where(rad <= self.dc_reach_cpp, mag, zero))), cols)
         dc = np.array([float(fx[0, c]), float(fy[r, 0])]) + self._subbin(mag, r, c)
         dx, dy = (fx - dc[0]).expand_as(mag), (fy - dc[1]).expand_as(mag)
         rr = torch.sqrt(dx ** 2 + dy ** 2)
@@ -409,12 +424,16 @@ class LobeMeter:
         fund_snr = float(snr[1:5].min())
         details = {"orders": orders, "amplitude": a, "noise": noise, "freq_cpp": f}
         base = dict(g=(tuple(g1), tuple(g2)), tilt_cpp=tuple(tilt), snr=fund_snr,
+                    sigma_tilt_cpp=self.tilt_sigma(np.abs(a[:len(fine)]), fine, noise),
                     details=details)
         period = 1 / math.hypot(*g1)
         nominal = 1 / self.g_nominal
         if not (fund_snr >= MIN_SNR):
             return LobeMeasurement(False, reason=f"no lattice: its lobes are {fund_snr:.1f} "
-                                   f"times the noise (need {MIN_SNR:g})",
+                                   f"times the noise (need {MIN_SNR:g}); no pattern in view, "
+                                   f"or a target tilted by more than about "
+                                   f"{self.max_tilt_rad:.2f} rad, which sends its reflected "
+                                   f"wave out of the objective",
                                    seconds=time.perf_counter() - t0, **base)
         if abs(period / nominal - 1) > 0.05:
             return LobeMeasurement(False, reason=f"the lattice period is {period:.2f} px, not "
@@ -505,6 +524,26 @@ class LobeMeter:
         return LobeMeasurement(True, z_um=fit_z, sigma_z_um=sigma_z, z_coarse_um=z_coarse,
                                theta=theta, sigma_theta=sigma_theta, single=single,
                                constant_rad=constant, residual_rad=residual, seconds=time.perf_counter() - t0, **base)
+
+    def tilt_sigma(self, magnitude: np.ndarray, orders: np.ndarray, noise: float
+                   ) -> tuple[float, float]:
+        """1-sigma of the fitted DC frequency (carrier + tilt), cycles/px, per axis.
+
+        A windowed DFT's frequency from its first moment (the Newton step of ``_measure``) has
+        the noise sigma_n sqrt(sum w^2 u^2 / 2) / (|A| 2 pi m2) per axis, sigma_n the pixel
+        noise (the noise probes' RMS over sqrt(sum w^2)); the lattice fit combines the lobes
+        by weighted least squares, whose intercept's variance is the [0, 0] entry of
+        (D^T W D)^-1 with W the lobes' inverse variances.
+        """
+        if not (math.isfinite(noise) and noise > 0) or not np.all(magnitude > 0):
+            return (math.nan, math.nan)
+        design = np.stack([np.ones(len(orders)), orders[:, 0], orders[:, 1]], 1)
+        out = []
+        for m2, m2n in zip(self.m2, self.m2_noise):
+            sig = noise * math.sqrt(m2n / 2) / (magnitude * 2 * math.pi * m2)
+            cov = np.linalg.pinv(design.T @ (design / sig[:, None] ** 2))
+            out.append(float(math.sqrt(max(cov[0, 0], 0.0))))
+        return (out[0], out[1])
 
     @staticmethod
     def _fit_lattice(f: np.ndarray, orders: np.ndarray, weight: np.ndarray

@@ -38,6 +38,26 @@ _DOT_OFFSETS = [(0.0, 0.0), (-0.125, 0.0), (0.125, 0.0), (0.0, -0.125), (0.0, 0.
 _RING_OFFSETS = [(a, b) for a in (-0.5, 0.0, 0.5) for b in (-0.5, 0.0, 0.5) if (a, b) != (0, 0)]
 
 
+def _curved_positions(mat: np.ndarray, curvature: Any, b0: np.ndarray, b1: np.ndarray,
+                      du: np.ndarray, dv: np.ndarray, steps: int = 3
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel offsets (du, dv) where the lattice coordinates, g_k . (du, dv) + q_k(du, dv) / 2 pi
+    (q_k the quadratic phase terms of lobe k, :attr:`Lattice.curvature`), reach (b0, b1) (the
+    centre-relative cycles): Newton's method from the affine answer (du, dv)."""
+    (a1, e1, f1), (a2, e2, f2) = (tuple(v / (2 * math.pi) for v in q) for q in curvature)
+    for _ in range(steps):
+        r0 = mat[0, 0] * du + mat[0, 1] * dv + a1 * du * du + e1 * du * dv + f1 * dv * dv - b0
+        r1 = mat[1, 0] * du + mat[1, 1] * dv + a2 * du * du + e2 * du * dv + f2 * dv * dv - b1
+        j00 = mat[0, 0] + 2 * a1 * du + e1 * dv
+        j01 = mat[0, 1] + e1 * du + 2 * f1 * dv
+        j10 = mat[1, 0] + 2 * a2 * du + e2 * dv
+        j11 = mat[1, 1] + e2 * du + 2 * f2 * dv
+        det = j00 * j11 - j01 * j10
+        du = du - (j11 * r0 - j01 * r1) / det
+        dv = dv - (-j10 * r0 + j00 * r1) / det
+    return du, dv
+
+
 def _thumbnails(image: torch.Tensor, lat: Lattice, phase_sets: list[tuple[float, float]],
                 signs: list[int]) -> list[tuple[np.ndarray, int, int]]:
     """Per-site contrast thumbnails, one per (phases, sign) hypothesis, sampled in one pass.
@@ -63,8 +83,11 @@ def _thumbnails(image: torch.Tensor, lat: Lattice, phase_sets: list[tuple[float,
         # through matmul is several times slower for ~10^5 points.
         b0 = (mm - phases[0] / (2 * math.pi))[None] + offsets[:, 0, None, None]
         b1 = (nn - phases[1] / (2 * math.pi))[None] + offsets[:, 1, None, None]
-        pts = np.stack([b0 * inv[0, 0] + b1 * inv[0, 1] + w // 2,
-                        b0 * inv[1, 0] + b1 * inv[1, 1] + h // 2], -1)
+        du = b0 * inv[0, 0] + b1 * inv[0, 1]
+        dv = b0 * inv[1, 0] + b1 * inv[1, 1]
+        if lat.curvature is not None:
+            du, dv = _curved_positions(mat, lat.curvature, b0, b1, du, dv)
+        pts = np.stack([du + w // 2, dv + h // 2], -1)
         grids.append((pts.shape, m_min, n_min))
         pts_all.append(pts.reshape(-1, 2))
     flat = np.concatenate(pts_all)

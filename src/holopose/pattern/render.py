@@ -19,7 +19,7 @@ import torch
 
 from holopose.optics.setup import PatternSpec
 from holopose.pattern.code import site_sequence, sites_per_axis
-from holopose.pattern.frame import Pose
+from holopose.pattern.frame import Pose, camera_matrix, camera_to_pattern
 
 __all__ = ["render_dots", "render_reflectance", "dot_reflectance", "rim_reflectance",
            "dot_coverage", "dot_spectrum", "dot_phase"]
@@ -123,7 +123,8 @@ def render_dots(pattern: PatternSpec, pose: Pose, *, shape: tuple[int, int], pix
 
     Args:
         pattern: the target.
-        pose: X, Y, alpha place the pattern (tilts and Z are ignored here).
+        pose: X, Y, alpha place the pattern; a tilt (beta, gamma) foreshortens it, seen
+            orthographically (:func:`holopose.pattern.frame.camera_matrix`); Z is ignored.
         shape: (H, W) of the grid.
         pixel_um: grid pitch, um.
         centre_px: (row, col) of the grid position that the pose refers to (the image centre of
@@ -162,11 +163,12 @@ def _render_dots_analytic(pattern: PatternSpec, pose: Pose, shape: tuple[int, in
     h, w = shape
     p = pattern.period_um
     x0, y0, xlo, xhi, ylo, yhi = _grid_geometry(shape, pixel_um, centre_px)
-    ca, sa = math.cos(pose.alpha_rad), math.sin(pose.alpha_rad)
+    # camera = A q, q = pattern - (X, Y): Rot(alpha), foreshortened by a tilt.
+    (a11, a12), (a21, a22) = camera_matrix(pose)
+    det = a11 * a22 - a12 * a21
     # Bounding box of the grid cell in pattern coordinates -> the site range to consider.
     corners = np.array([[xlo, ylo], [xhi, ylo], [xlo, yhi], [xhi, yhi]])
-    px = ca * corners[:, 0] + sa * corners[:, 1] + pose.x_um
-    py = -sa * corners[:, 0] + ca * corners[:, 1] + pose.y_um
+    px, py = camera_to_pattern(pose, corners[:, 0], corners[:, 1])
     length = sites_per_axis(pattern.code_bits)
     i_min, i_max = math.floor(px.min() / p) - 1, math.ceil(px.max() / p) + 1
     j_min, j_max = math.floor(py.min() / p) - 1, math.ceil(py.max() / p) + 1
@@ -183,10 +185,10 @@ def _render_dots_analytic(pattern: PatternSpec, pose: Pose, shape: tuple[int, in
     s_col, t_col = weights(cols)
     s_row, t_row = weights(rows)
     # For each row j, the contiguous range of columns whose site centres lie inside the cell:
-    # camera = Rot(alpha) (q), q = (i P - X, j P - Y).
+    # camera = A q, q = (i P - X, j P - Y).
     qy = rows * p - pose.y_um
-    a_lo, a_hi = _interval(ca, -sa * qy, xlo, xhi)
-    b_lo, b_hi = _interval(sa, ca * qy, ylo, yhi)
+    a_lo, a_hi = _interval(a11, a12 * qy, xlo, xhi)
+    b_lo, b_hi = _interval(a21, a22 * qy, ylo, yhi)
     t_lo, t_hi = np.maximum(a_lo, b_lo), np.minimum(a_hi, b_hi)
     with np.errstate(invalid="ignore"):
         i_lo = np.ceil((t_lo + pose.x_um) / p - 1e-9)
@@ -224,8 +226,9 @@ def _render_dots_analytic(pattern: PatternSpec, pose: Pose, shape: tuple[int, in
     two_pi = 2 * math.pi
     for start in range(0, len(idx), chunk):
         fxc, fyc = fx_s[start:start + chunk], fy_s[start:start + chunk]
-        u = ca * fxc + sa * fyc
-        v = -sa * fxc + ca * fyc
+        # pattern frequencies A^T f
+        u = a11 * fxc + a21 * fyc
+        v = a12 * fxc + a22 * fyc
         # Phases in float64 (|u q| reaches hundreds of cycles), exponentials in complex64.
         ex = torch.polar(torch.ones(1, device=device, dtype=torch.float32),
                          (-two_pi * u[:, None] * qx_cols[None, :]).float())
@@ -242,7 +245,7 @@ def _render_dots_analytic(pattern: PatternSpec, pose: Pose, shape: tuple[int, in
         shift = two_pi * (fxc * x0 + fyc * y0)
         coeff = g * shape_ft.to(torch.complex64) * torch.polar(
             torch.ones_like(shift), shift).to(torch.complex64)
-        spectrum[idx[start:start + chunk]] = coeff / (pixel_um * pixel_um)
+        spectrum[idx[start:start + chunk]] = coeff * (abs(det) / (pixel_um * pixel_um))
     return torch.fft.irfft2(spectrum.reshape(h, wr), s=(h, w)).float()
 
 
@@ -260,7 +263,7 @@ def _point_samples(pattern: PatternSpec, pose: Pose, shape: tuple[int, int], pix
     h, w = shape
     p, d = pattern.period_um, pattern.dot_size_um
     x0, y0, *_ = _grid_geometry(shape, pixel_um, centre_px)
-    ca, sa = math.cos(pose.alpha_rad), math.sin(pose.alpha_rad)
+    (b11, b12), (b21, b22) = np.linalg.inv(camera_matrix(pose))
     s = torch.tensor(site_sequence(pattern.code_bits), device=device)
     length = len(s)
     fine = pixel_um / factor
@@ -272,8 +275,8 @@ def _point_samples(pattern: PatternSpec, pose: Pose, shape: tuple[int, int], pix
     for r0 in range(0, h * factor, rows_per_chunk):
         r1 = min(h * factor, r0 + rows_per_chunk)
         yy, xx = torch.meshgrid(ys[r0:r1], xs, indexing="ij")
-        pxp = ca * xx + sa * yy + pose.x_um
-        pyp = -sa * xx + ca * yy + pose.y_um
+        pxp = b11 * xx + b12 * yy + pose.x_um
+        pyp = b21 * xx + b22 * yy + pose.y_um
         i = torch.round(pxp / p).long()
         j = torch.round(pyp / p).long()
         dx, dy = pxp - i * p, pyp - j * p

@@ -22,6 +22,7 @@ from holopose.optics import demodulate, propagate
 from holopose.optics._checks import as_real_image
 from holopose.optics.setup import SetUp
 from holopose.pattern.decode import PatternPose, decode_pattern
+from holopose.pose.spectral import surface_tilt
 
 __all__ = ["MeasuredPose", "measure_pose", "learned_alpha_range_rad", "Z_AGREEMENT_UM"]
 
@@ -49,6 +50,14 @@ class MeasuredPose:
         z_check_um: the classical Z near the Talbot Z (``check_z``), um; NaN when not checked.
         z_note: when the two differ by more than :data:`Z_AGREEMENT_UM`, which one is kept and
             why ("" otherwise).
+        beta_rad, gamma_rad: the target's out-of-plane tilt (DESIGN.md section 2), rad: from
+            the object wave's phase ramp ("ramp": sign and all, to a few urad, against the
+            surface whose wave comes back along the set-up's carrier), or, when the frame's
+            lobes were not found, from the lattice's distortion ("lattice": up to the mirror,
+            to a few mrad); NaN when neither was measured.
+        sigma_tilt_rad: 1-sigma of (beta, gamma), rad.
+        tilt_method: "ramp", "lattice" or "".
+        tilt_mirror: True when (-beta, -gamma) fits as well (the lattice alone).
     """
 
     x_um: float
@@ -66,6 +75,11 @@ class MeasuredPose:
     sigma_z_um: float = float("nan")
     z_check_um: float = float("nan")
     z_note: str = ""
+    beta_rad: float = float("nan")
+    gamma_rad: float = float("nan")
+    sigma_tilt_rad: tuple[float, float] = (float("nan"), float("nan"))
+    tilt_method: str = ""
+    tilt_mirror: bool = False
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -78,6 +92,44 @@ def learned_alpha_range_rad(model_metadata: dict[str, Any]) -> float:
         from holopose.simulate.dataset import preset
         value = preset("paper-train").alpha_max_rad
     return float(value)
+
+
+def _tilt_fields(ramp: dict[str, float] | None, pattern: PatternPose | None
+                 ) -> dict[str, Any]:
+    """MeasuredPose's tilt fields: the phase ramp's when measured, else the lattice's."""
+    if ramp is not None:
+        return {"beta_rad": ramp["beta_rad"], "gamma_rad": ramp["gamma_rad"],
+                "sigma_tilt_rad": (ramp["sigma_beta_rad"], ramp["sigma_gamma_rad"]),
+                "tilt_method": "ramp", "tilt_mirror": False}
+    if pattern is not None and math.isfinite(pattern.beta_rad):
+        return {"beta_rad": pattern.beta_rad, "gamma_rad": pattern.gamma_rad,
+                "sigma_tilt_rad": pattern.sigma_tilt_rad, "tilt_method": "lattice",
+                "tilt_mirror": pattern.tilt_mirror}
+    return {}
+
+
+def _lobes(img: torch.Tensor, setup: SetUp, origin_px: tuple[int, int] | None, z_um: float
+           ) -> Any:
+    """The frame's lattice lobes searched with Z known (a few tens of ms at 1024 px; None for
+    a frame too small for them)."""
+    from holopose.pattern.lobes import LobeMeter
+    try:
+        meter = LobeMeter(setup, tuple(img.shape), origin_px=origin_px)
+    except ValueError:
+        return None
+    return meter._measure(img, time.perf_counter(), None, z_um, None, False)
+
+
+def flatten_tilt(field: Any, tilt_cpp: tuple[float, float]) -> Any:
+    """``field`` (an optics Field or complex tensor (H, W)) times the conjugate of the ramp
+    exp(2 pi i (f_x u + f_y v)), (u, v) the pixel offsets from the centre pixel."""
+    values = field.values if hasattr(field, "values") else field
+    h, w = values.shape[-2:]
+    v = torch.arange(h, dtype=torch.float64, device=values.device) - h // 2
+    u = torch.arange(w, dtype=torch.float64, device=values.device) - w // 2
+    phase = -2 * math.pi * (tilt_cpp[0] * u[None, :] + tilt_cpp[1] * v[:, None])
+    out = values * torch.polar(torch.ones_like(phase), phase).to(values.dtype)
+    return field.with_values(out) if hasattr(field, "with_values") else out
 
 
 def _quarter_turn_distance(alpha: float) -> float:
@@ -130,10 +182,22 @@ def measure_pose(hologram: Any, setup: SetUp, *, z_method: str = "talbot",
     times: dict[str, float] = {}
     p, bits = setup.pattern.period_um, setup.pattern.code_bits
 
+    ramp: list[dict[str, float] | None] = [None]
+
     def decode_at(z: float) -> PatternPose:
+        t0 = time.perf_counter()
+        # The phase ramp first (the lobes, Z given): it is the tilt, and it is flattened after
+        # the refocus, which must see the whole wave (a tilted wave walks as it propagates).
+        lm = _lobes(img, setup, origin_px, z)
+        times["tilt"] = times.get("tilt", 0.0) + (time.perf_counter() - t0) * 1e3
         t0 = time.perf_counter()
         field_at_z = propagate(demodulate(img, setup, carrier_cpp=setup.carrier_cpp,
                                           origin_px=origin_px, checked=True), z, setup)
+        if lm is not None and lm.found:
+            ramp[0] = surface_tilt(lm, setup)
+            field_at_z = flatten_tilt(field_at_z, lm.tilt_cpp)
+        else:
+            ramp[0] = None
         times["reconstruct"] = times.get("reconstruct", 0.0) + (time.perf_counter() - t0) * 1e3
         t0 = time.perf_counter()
         res = decode_pattern(field_at_z, period_um=p, code_bits=bits, pixel_um=setup.pixel_um)
@@ -204,7 +268,7 @@ def measure_pose(hologram: Any, setup: SetUp, *, z_method: str = "talbot",
     return MeasuredPose(x_um=res.x_um, y_um=res.y_um, z_um=z, alpha_rad=res.alpha_rad,
                         decoded=res.decoded, z_method=method, z_fallback=fallback,
                         reason=res.reason, bits_read=res.bits_read, margin=res.margin,
-                        sigma_um=res.sigma_um, times_ms=times)
+                        sigma_um=res.sigma_um, times_ms=times, **_tilt_fields(ramp[0], res))
 
 
 def _measure_talbot(img: torch.Tensor, setup: SetUp, z_range_um: tuple[float, float] | None,
@@ -229,4 +293,5 @@ def _measure_talbot(img: torch.Tensor, setup: SetUp, z_range_um: tuple[float, fl
                         reason=res.reason, bits_read=pp.bits_read if pp else 0,
                         margin=pp.margin if pp else 0.0,
                         sigma_um=pp.sigma_um if pp else (float("nan"),) * 2,
-                        sigma_z_um=res.sigma_z_um, times_ms=times)
+                        sigma_z_um=res.sigma_z_um, times_ms=times,
+                        **_tilt_fields(res.tilt, pp))

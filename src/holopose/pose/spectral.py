@@ -31,8 +31,9 @@ from holopose.optics.offaxis import REDUCTION, FocusedSideband, sideband_crop_sh
 from holopose.optics.setup import SetUp
 from holopose.pattern.decode import Lattice, PatternPose, decode_pattern, min_view_periods
 from holopose.pattern.lobes import LobeMeasurement, LobeMeter, z_span_um
+from holopose.pattern.tilt import ramp_tilt
 
-__all__ = ["AbsoluteMeter", "AbsoluteResult", "pattern_axes", "MIN_PERIOD_PX"]
+__all__ = ["AbsoluteMeter", "AbsoluteResult", "pattern_axes", "surface_tilt", "MIN_PERIOD_PX"]
 
 #: The default reduced grid keeps at least this many of its pixels a pattern period (the code
 #: reader's lattice search stops at 4 px): on a set-up with a coarse pixel it is finer than
@@ -57,6 +58,9 @@ class AbsoluteResult:
             rad: 0, or pi when the code reading found the dots darker than the background;
             the tracker adds it to later frames' phases.
         times_ms: "lobes", "field", "decode", "total", ms.
+        tilt: the surface's out-of-plane tilt from the object wave's phase ramp
+            (:func:`holopose.pattern.tilt.ramp_tilt`: beta_rad, gamma_rad, their sigmas),
+            sign and all; None when the lobes were not found.
     """
 
     x_um: float
@@ -71,6 +75,16 @@ class AbsoluteResult:
     axes: tuple[np.ndarray, np.ndarray, np.ndarray] | None
     times_ms: dict[str, float]
     phase_offsets: tuple[float, float] | None = None
+    tilt: dict[str, float] | None = None
+
+
+def surface_tilt(lm: LobeMeasurement, setup: SetUp) -> dict[str, float] | None:
+    """The surface tilt from a lobe measurement's phase ramp (see
+    :func:`holopose.pattern.tilt.ramp_tilt`); None when its lobes were not found."""
+    if not lm.found:
+        return None
+    return ramp_tilt(lm.tilt_cpp, lm.sigma_tilt_cpp, wavelength_um=setup.wavelength_um,
+                     pixel_um=setup.pixel_um, reflection=setup.reflection)
 
 
 def pattern_axes(g: tuple[Any, Any], alpha_rad: float, period_px: float
@@ -153,7 +167,8 @@ class AbsoluteMeter:
             ok = decoded and res is not None
             return AbsoluteResult(res.x_um if ok else nan, res.y_um if ok else nan,
                                   lm.z_um, res.alpha_rad if ok else nan, decoded, reason,
-                                  lm.sigma_z_um, lm, res, axes, times, offsets)
+                                  lm.sigma_z_um, lm, res, axes, times, offsets,
+                                  surface_tilt(lm, self.setup))
 
         if not lm.found:
             return result(False, lm.reason)

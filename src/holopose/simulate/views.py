@@ -19,7 +19,7 @@ from holopose.pattern.frame import Pose, camera_to_pattern
 from holopose.simulate.hologram import infocus_field
 
 __all__ = ["View", "DEGRADATIONS", "TILTED", "truth_for_window", "render_view", "degrade",
-           "random_views", "view_at", "foreshorten"]
+           "random_views", "view_at", "foreshorten", "perspective", "PERSPECTIVE"]
 
 #: Kinds of views :func:`random_views` draws.
 DEGRADATIONS = ("clean", "noisy", "defocus", "occluded", "small", "field", "blank")
@@ -28,10 +28,17 @@ DEGRADATIONS = ("clean", "noisy", "defocus", "occluded", "small", "field", "blan
 #: camera image (foreshortened, an affine lattice).
 TILTED = "tilted"
 TILT_MAX_RAD = 0.2
+#: A kind :func:`random_views` also draws when asked: a target tilted as :data:`TILTED` seen
+#: by a pinhole camera (``foreshorten(..., distance_px=D)``), D log-uniform in
+#: :data:`PERSPECTIVE_DISTANCE_PX` pixels, and at least what keeps the scale change from the
+#: centre to the far corner within :data:`PERSPECTIVE_MAX`.
+PERSPECTIVE = "perspective"
+PERSPECTIVE_MAX = 0.04
+PERSPECTIVE_DISTANCE_PX = (3000.0, 60000.0)
 
 
 def foreshorten(field_np: np.ndarray, centre: tuple[int, int], size: int, beta: float,
-                gamma: float) -> np.ndarray:
+                gamma: float, distance_px: float | None = None) -> np.ndarray:
     """A size x size window of an in-focus field whose target is tilted out of plane, seen
     orthographically by the camera.
 
@@ -41,22 +48,49 @@ def foreshorten(field_np: np.ndarray, centre: tuple[int, int], size: int, beta: 
     window's centre pixel (W/2, H/2) sees the target point M d, M = I + (sqrt(1 + |t|^2) - 1)
     t t^T / |t|^2 (the symmetric root of I + t t^T). The centre pixel's pattern position is the
     untilted one's. ``centre`` is that pixel in ``field_np`` (row, col); bilinear on the
-    band-limited field."""
-    h, w = field_np.shape
+    band-limited field.
+
+    ``distance_px``: a pinhole camera at this distance (in pixels of the centre's scale)
+    instead of an orthographic one: the ray of pixel d meets the surface at d / (1 - t . d / D)
+    (the far side, t . d > 0, is seen smaller), then M as above."""
     v, u = np.mgrid[0:size, 0:size].astype(np.float64)
     du, dv = u - size // 2, v - size // 2
     t = np.array([math.tan(beta), math.tan(gamma)])
     n2 = float(t @ t)
     k = (math.sqrt(1 + n2) - 1) / n2 if n2 > 0 else 0.0
     proj = t[0] * du + t[1] * dv
-    x = centre[1] + du + k * t[0] * proj
-    y = centre[0] + dv + k * t[1] * proj
+    if distance_px is not None:
+        stretch = 1.0 / (1.0 - proj / float(distance_px))
+        du, dv, proj = du * stretch, dv * stretch, proj * stretch
+    return _resample(field_np, centre[1] + du + k * t[0] * proj,
+                     centre[0] + dv + k * t[1] * proj, "the foreshortened window")
+
+
+def _resample(field_np: np.ndarray, x: np.ndarray, y: np.ndarray, what: str) -> np.ndarray:
+    """The field at the points (x, y) (columns, rows), bilinear, complex64; a point outside
+    the field is an error naming ``what``."""
+    h, w = field_np.shape
     if x.min() < 0 or y.min() < 0 or x.max() > w - 1 or y.max() > h - 1:
-        raise ValueError("the foreshortened window leaves the field")
+        raise ValueError(f"{what} leaves the field")
     grid = torch.from_numpy(np.stack([2 * x / (w - 1) - 1, 2 * y / (h - 1) - 1], -1))[None]
     src = torch.from_numpy(np.stack([field_np.real, field_np.imag]).astype(np.float64))[None]
     out = torch.nn.functional.grid_sample(src, grid, mode="bilinear", align_corners=True)[0]
     return (out[0] + 1j * out[1]).numpy().astype(np.complex64)
+
+
+def perspective(field_np: np.ndarray, centre: tuple[int, int], size: int,
+                scale_change: tuple[float, float]) -> np.ndarray:
+    """A size x size window of an in-focus field seen in mild perspective: the camera pixel d
+    (from the window's centre pixel) sees the field's point d / (1 + p . d), p such that the
+    scale changes by ``scale_change`` (x, y: fractions, e.g. 0.02) from the centre to the
+    window's edge along each axis. The centre pixel and the scale there are the untouched
+    field's: its pose is the window's centre's. Bilinear on the band-limited field."""
+    v, u = np.mgrid[0:size, 0:size].astype(np.float64)
+    du, dv = u - size // 2, v - size // 2
+    p = np.asarray(scale_change, dtype=np.float64) / (size / 2)
+    den = 1 + p[0] * du + p[1] * dv
+    return _resample(field_np, centre[1] + du / den, centre[0] + dv / den,
+                     "the window in perspective")
 
 
 @dataclass
@@ -166,24 +200,37 @@ def random_views(setup: SetUp, n: int, *, seed: int, kinds: tuple[str, ...] = DE
             rng = np.random.default_rng([seed, k, 1])
             kind = kinds[k % len(kinds)]
             size = int(rng.choice(small_sizes if kind == "small" else sizes))
-            if kind == TILTED:
-                # the foreshortened window reaches further out (see foreshorten)
+            if kind in (TILTED, PERSPECTIVE):
+                # the foreshortened window reaches further out (see foreshorten), and further
+                # still seen by a pinhole camera (PERSPECTIVE)
                 stretch = math.sqrt(1 + 2 * math.tan(TILT_MAX_RAD) ** 2)   # M's largest
+                if kind == PERSPECTIVE:
+                    stretch /= 1 - PERSPECTIVE_MAX
                 size = min(size, int((full - 4) / stretch) // 2 * 2)
                 reach = int(math.ceil(0.5 * size * stretch)) + 1
                 r0, c0 = (int(rng.integers(reach, full - reach + 1)) - size // 2
                           for _ in range(2))
                 beta, gamma = (float(rng.uniform(-TILT_MAX_RAD, TILT_MAX_RAD))
                                for _ in range(2))
-                data = foreshorten(u, (r0 + size // 2, c0 + size // 2), size, beta, gamma)
+                distance = None
+                if kind == PERSPECTIVE:
+                    near, far = PERSPECTIVE_DISTANCE_PX
+                    distance = float(np.exp(rng.uniform(math.log(near), math.log(far))))
+                    # the far corner's scale change stays within PERSPECTIVE_MAX
+                    distance = max(distance, math.hypot(math.tan(beta), math.tan(gamma))
+                                   * size / math.sqrt(2) / PERSPECTIVE_MAX)
+                data = foreshorten(u, (r0 + size // 2, c0 + size // 2), size, beta, gamma,
+                                   distance_px=distance)
             else:
                 r0, c0 = (int(rng.integers(0, full - size + 1)) for _ in range(2))
                 data = u[r0:r0 + size, c0:c0 + size].copy()
             truth = truth_for_window(frame, pose, (r0, c0, size, size))
             view = degrade(frame, data, truth,
-                           "clean" if kind in ("small", TILTED) else kind, rng=rng)
+                           "clean" if kind in ("small", TILTED, PERSPECTIVE) else kind, rng=rng)
             if kind == TILTED:
                 view.params.update(beta_rad=beta, gamma_rad=gamma)
+            if kind == PERSPECTIVE:
+                view.params.update(beta_rad=beta, gamma_rad=gamma, distance_px=distance)
             view.kind = kind
             view.params["window"] = [r0, c0]
             view.params["index"] = k

@@ -2,12 +2,12 @@
 
 A pose CSV (format :data:`~holopose.track.records.FORMAT`)::
 
-    # holopose-poses-1
+    # holopose-poses-2
     # units: t_s=s, x_um=um, y_um=um, z_um=um, alpha_rad=rad, sigma_xy_um=um, ...
     frame,t_s,x_um,...,note
     0,0.0,55000.123,...,
 
-A JSON-lines pose stream: one header object ``{"format": "holopose-poses-1", "units": {...},
+A JSON-lines pose stream: one header object ``{"format": "holopose-poses-2", "units": {...},
 "columns": [...]}`` then one object per record. JSON has no NaN: NaN fields are written as
 ``null`` and read back as NaN.
 
@@ -17,6 +17,9 @@ incomplete last line (with a warning) for the same reason.
 
 A truth CSV (format ``holopose-truth-1``) holds the rendered poses of a simulated stream,
 columns :data:`~holopose.track.records.TRUTH_COLUMNS`.
+
+The readers also take holopose-poses-1 files (holopose 0.1), which have no tilt columns
+(:data:`~holopose.track.records.TILT_COLUMNS`): those read back as NaN.
 """
 from __future__ import annotations
 
@@ -33,7 +36,8 @@ from typing import Any, IO
 import numpy as np
 
 from holopose.io.writers import atomic_path
-from holopose.track.records import FORMAT, POSE_COLUMNS, POSE_UNITS, TRUTH_COLUMNS, format_value
+from holopose.track.records import (FORMAT, POSE_COLUMNS, POSE_UNITS, READABLE_FORMATS,
+                                    TILT_COLUMNS, TRUTH_COLUMNS, format_value)
 
 __all__ = ["CsvSink", "JsonLinesSink", "read_poses", "write_truth", "read_truth",
            "TRUTH_FORMAT", "json_header", "json_record", "decode_json_record"]
@@ -90,11 +94,13 @@ def json_record(record: Mapping[str, Any]) -> dict[str, Any]:
 def decode_json_record(obj: Mapping[str, Any]) -> dict[str, Any]:
     """Inverse of :func:`json_record`: None back to NaN in the numeric columns. Keys beyond
     :data:`POSE_COLUMNS` (e.g. a socket stream's ``dropped``, ``sent_unix_s``) are kept."""
-    missing = [c for c in POSE_COLUMNS if c not in obj]
+    missing = [c for c in POSE_COLUMNS if c not in obj and c not in TILT_COLUMNS]
     if missing:
         raise ValueError(f"a pose record needs the keys {', '.join(POSE_COLUMNS)}; missing "
                          f"{missing}")
     out = dict(obj)
+    for c in TILT_COLUMNS:
+        out.setdefault(c, None)      # a holopose-poses-1 record
     for c in POSE_COLUMNS:
         if c in _STR_COLUMNS:
             out[c] = "" if out[c] is None else str(out[c])
@@ -239,8 +245,13 @@ def _read_text(path: str | os.PathLike[str]) -> tuple[Path, str]:
                          f"file") from exc
 
 
-def _parse_csv(p: Path, text: str, fmt: str, columns: Sequence[str],
-               converters: Mapping[str, Any]) -> dict[str, np.ndarray]:
+def _parse_csv(p: Path, text: str, fmt: str | tuple[str, ...], columns: Sequence[str],
+               converters: Mapping[str, Any], optional: Sequence[str] = ()
+               ) -> dict[str, np.ndarray]:
+    """Columns of a holopose CSV; ``fmt``: the format name(s) accepted; ``optional``: columns
+    that an older format lacks (NaN then)."""
+    accepted = (fmt,) if isinstance(fmt, str) else tuple(fmt)
+    fmt = accepted[0]
     lines = text.splitlines(keepends=True)
     k = 0
     formats = []
@@ -249,18 +260,21 @@ def _parse_csv(p: Path, text: str, fmt: str, columns: Sequence[str],
         if head.startswith("holopose-"):
             formats.append(head)
         k += 1
-    if formats and formats[0] != fmt:
-        raise ValueError(f"{p} is a {formats[0]} file; expected {fmt}")
+    if formats and formats[0] not in accepted:
+        raise ValueError(f"{p} is a {formats[0]} file; expected {' or '.join(accepted)}")
     body = "".join(lines[k:])
     rows = list(csv.reader(io.StringIO(body)))
     if not rows:
         raise ValueError(f"{p} has no header row; expected a {fmt} CSV whose header lists "
                          f"{', '.join(columns)}")
     header = rows[0]
-    missing = [c for c in columns if c not in header]
+    missing = [c for c in columns if c not in header and c not in optional]
     if missing:
         raise ValueError(f"{p}: the header row {header} lacks {missing}; expected a {fmt} CSV "
                          f"with the columns {', '.join(columns)}")
+    order = list(columns)
+    absent = [c for c in columns if c not in header]
+    columns = [c for c in columns if c in header]
     where = {c: header.index(c) for c in columns}
     data: dict[str, list[Any]] = {c: [] for c in columns}
     body_rows = rows[1:]
@@ -279,7 +293,11 @@ def _parse_csv(p: Path, text: str, fmt: str, columns: Sequence[str],
                              f"rows") from None
         for c in columns:
             data[c].append(parsed[c])
-    return {c: _column_array(c, data[c]) for c in columns}
+    out = {c: _column_array(c, data[c]) for c in columns}
+    n = len(body_rows) if not columns else len(out[columns[0]])
+    for c in absent:
+        out[c] = np.full(n, np.nan)
+    return {c: out[c] for c in order}
 
 
 def _pose_converters() -> dict[str, Any]:
@@ -300,7 +318,7 @@ def _parse_jsonl(p: Path, text: str) -> dict[str, np.ndarray]:
         header = json.loads(lines[0])
     except (IndexError, json.JSONDecodeError):
         header = None
-    if not isinstance(header, dict) or header.get("format") != FORMAT:
+    if not isinstance(header, dict) or header.get("format") not in READABLE_FORMATS:
         raise ValueError(f"{p}: the first line is not a {FORMAT} header object; expected "
                          f'{{"format": "{FORMAT}", "units": ..., "columns": ...}}')
     data: dict[str, list[Any]] = {c: [] for c in POSE_COLUMNS}
@@ -336,7 +354,8 @@ def read_poses(path: str | os.PathLike[str]) -> dict[str, np.ndarray]:
     if start.startswith("{"):
         return _parse_jsonl(p, text)
     if start.startswith("#") or start.startswith("frame"):
-        return _parse_csv(p, text, FORMAT, POSE_COLUMNS, _pose_converters())
+        return _parse_csv(p, text, READABLE_FORMATS, POSE_COLUMNS, _pose_converters(),
+                          optional=TILT_COLUMNS)
     raise ValueError(f"{p} is neither a {FORMAT} CSV (first line '# {FORMAT}') nor a JSON-lines "
                      f"pose file (first line a header object)")
 

@@ -25,7 +25,7 @@ from collections import deque
 from collections.abc import Iterator, Mapping
 from typing import Any
 
-from holopose.track.records import FORMAT
+from holopose.track.records import FORMAT, READABLE_FORMATS
 from holopose.track.sinks import decode_json_record, json_header, json_record
 
 __all__ = ["PoseServer", "ZmqPublisher", "iter_stream", "stream_header"]
@@ -302,7 +302,7 @@ def iter_stream(host: str, port: int, timeout_s: float = 5.0) -> Iterator[dict[s
                 header = json.loads(first)
             except json.JSONDecodeError:
                 header = None
-            if not isinstance(header, dict) or header.get("format") != FORMAT:
+            if not isinstance(header, dict) or header.get("format") not in READABLE_FORMATS:
                 raise ValueError(f"{host}:{port} did not start with a {FORMAT} header object; "
                                  f"got {first[:80]!r}")
             for line in lines:

@@ -25,6 +25,7 @@ import numpy as np
 
 from holopose.optics._checks import as_real_image
 from holopose.optics.setup import SetUp
+from holopose.pattern.tilt import ramp_tilt
 from holopose.pose.spectral import AbsoluteMeter, AbsoluteResult
 from holopose.track.records import POSE_COLUMNS
 
@@ -52,7 +53,9 @@ class TrackedPose:
     """The pose of one frame of a stream (see :mod:`holopose.track.records` for the columns).
 
     ``mode`` is "acquire" (full absolute measurement), "track" (lobes only), "reread" (lobes,
-    and the code read again and found in agreement), "lost" or "error".
+    and the code read again and found in agreement), "lost" or "error". ``beta_rad``,
+    ``gamma_rad``: the out-of-plane tilt from every frame's phase ramp
+    (:func:`holopose.pattern.tilt.ramp_tilt`), ``sigma_tilt_rad`` the larger of their sigmas.
     """
 
     frame: int
@@ -67,6 +70,9 @@ class TrackedPose:
     sigma_z_um: float
     time_ms: float
     note: str = ""
+    beta_rad: float = math.nan
+    gamma_rad: float = math.nan
+    sigma_tilt_rad: float = math.nan
 
     def to_record(self) -> dict[str, Any]:
         """The flat record every sink writes (keys: ``POSE_COLUMNS``)."""
@@ -165,14 +171,19 @@ class Tracker:
 
     def _record(self, frame: int, t_s: float, state: _State | None, mode: str, t0: float,
                 sigma_xy: float = math.nan, sigma_z: float = math.nan, note: str = "",
-                z_um: float = math.nan) -> TrackedPose:
+                z_um: float = math.nan,
+                sigma_tilt_cpp: tuple[float, float] = (math.nan, math.nan)) -> TrackedPose:
         self.counts[mode] += 1
         ms = (time.perf_counter() - t0) * 1e3
         if state is None:
             return TrackedPose(frame, t_s, math.nan, math.nan, z_um, math.nan, False, mode,
                                math.nan, sigma_z, ms, note)
+        s = self.setup
+        tilt = ramp_tilt(state.tilt, sigma_tilt_cpp, wavelength_um=s.wavelength_um,
+                         pixel_um=s.pixel_um, reflection=s.reflection)
         return TrackedPose(frame, t_s, state.x, state.y, state.z, state.alpha, True, mode,
-                           sigma_xy, sigma_z, ms, note)
+                           sigma_xy, sigma_z, ms, note, tilt["beta_rad"], tilt["gamma_rad"],
+                           max(tilt["sigma_beta_rad"], tilt["sigma_gamma_rad"]))
 
     def _accept_absolute(self, frame: int, res: AbsoluteResult) -> _State:
         gx, gy, tilt = res.axes
@@ -276,7 +287,8 @@ class Tracker:
                 note = f"code re-read failed: {res.reason}"
         if mode != "acquire":
             self._history = (self._history + [state])[-2:]
-        return self._record(index, t_s, state, mode, t0, sigma_xy, lm.sigma_z_um, note)
+        return self._record(index, t_s, state, mode, t0, sigma_xy, lm.sigma_z_um, note,
+                            sigma_tilt_cpp=lm.sigma_tilt_cpp)
 
     def _acquire(self, img: Any, index: int, t_s: float, t0: float, z_prior: float | None,
                  note: str) -> TrackedPose:
@@ -298,4 +310,5 @@ class Tracker:
         state = self._accept_absolute(index, res)
         pp = res.pattern
         sigma_xy = max(pp.sigma_um) if pp is not None else math.nan
-        return self._record(index, t_s, state, "acquire", t0, sigma_xy, res.sigma_z_um, note)
+        return self._record(index, t_s, state, "acquire", t0, sigma_xy, res.sigma_z_um, note,
+                            sigma_tilt_cpp=res.lobes.sigma_tilt_cpp)
