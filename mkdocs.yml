@@ -93,6 +93,7 @@ nav:
       - Real frames and calibration: real-frames.md
       - The command line: guide/command-line.md
       - File formats: guide/file-formats.md
+      - napari: guide/napari.md
   - Results:
       - Overview: results/index.md
       - The simulator: results/simulator.md

@@ -16,6 +16,7 @@ LAYERS = {
     "pose": 5,
     "track": 6,
     "cli": 7, "report": 7, "demo": 7, "bench": 7, "twin": 7, "calibration_figure": 7,
+    "napari_plugin": 7,
 }
 
 
