@@ -175,3 +175,22 @@ def test_hologram_panel(tmp_path, code_bits, decoded):
         assert "periods across the view" in info["reason"] and info["reason"] in page
     with pytest.raises(ValueError, match="both"):
         make_report(poses, tmp_path / "r2", hologram=holo)
+
+
+def test_a_pose_file_with_tilts_gets_a_tilt_panel(tmp_path):
+    """A holopose-poses-2 file (with beta, gamma) gets a fifth panel in axes.png, the tilt
+    against frame; a -1 file (no tilt) keeps four."""
+    from PIL import Image
+
+    from holopose.track import CsvSink
+    poses_v1, _ = _write_files(tmp_path)
+    plain = make_report(poses_v1, tmp_path / "r1")["paths"]["axes"]
+    with CsvSink(tmp_path / "v2.csv") as sink:
+        for k in range(10):
+            sink.write({"frame": k, "t_s": 0.04 * k, "x_um": 100.0 + 0.1 * k, "y_um": 200.0,
+                        "z_um": 1.0, "alpha_rad": 0.1, "beta_rad": 1e-3 * k,
+                        "gamma_rad": -2e-3, "decoded": 1, "mode": "track",
+                        "sigma_xy_um": 0.002, "sigma_z_um": 0.05, "sigma_tilt_rad": 3e-6,
+                        "time_ms": 4.0, "note": ""})
+    tilted = make_report(tmp_path / "v2.csv", tmp_path / "r2")["paths"]["axes"]
+    assert Image.open(tilted).height > Image.open(plain).height

@@ -112,8 +112,21 @@ def _axes_figure(poses: Table, truth: Table | None, stats: Mapping[str, Any], ti
     decoded = poses["decoded"] != 0
     frames = poses["frame"]
     undecoded = frames[~decoded]
-    fig = _new_figure((8.5, 8.5))
-    axs = fig.subplots(4, 1, sharex=True)
+    # The out-of-plane tilt, when the file has it (holopose-poses-2): one more panel.
+    beta = poses.get("beta_rad", np.full(len(frames), np.nan))
+    gamma = poses.get("gamma_rad", np.full(len(frames), np.nan))
+    has_tilt = bool((decoded & np.isfinite(beta) & np.isfinite(gamma)).any())
+    fig = _new_figure((8.5, 10.5 if has_tilt else 8.5))
+    axs = fig.subplots(5 if has_tilt else 4, 1, sharex=True)
+    if has_tilt:
+        ax = axs[4]
+        for values, name, colour in ((beta, "beta", "tab:blue"), (gamma, "gamma", "tab:orange")):
+            ok = decoded & np.isfinite(values)
+            ax.plot(frames[ok], values[ok] * 1e3, ".", color=colour, ms=3.5, label=name)
+        ax.set_ylabel("tilt (mrad)", fontsize=9)
+        ax.tick_params(labelsize=8)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="best", frameon=False)
     for ax, axis in zip(axs, ("x", "y", "z", "alpha")):
         if tv is not None:
             # Above the points: a long run's points would hide it otherwise.
