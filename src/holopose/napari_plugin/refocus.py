@@ -18,14 +18,6 @@ import numpy as np
 __all__ = ["RefocusEngine", "estimate_tilt_cpp"]
 
 
-def _parabola_offset(left: float, centre: float, right: float) -> float:
-    """Sub-bin offset of a peak from three samples (a parabola's vertex), in [-0.5, 0.5]."""
-    den = left - 2.0 * centre + right
-    if den >= 0 or not math.isfinite(den):
-        return 0.0
-    return float(np.clip(0.5 * (left - right) / den, -0.5, 0.5))
-
-
 def estimate_tilt_cpp(block: Any, shape: tuple[int, int], sub_bin_cpp: tuple[float, float]
                       ) -> tuple[float, float]:
     """The target's tilt: the object wave's brightest frequency (its specular background) as an
@@ -42,14 +34,12 @@ def estimate_tilt_cpp(block: Any, shape: tuple[int, int], sub_bin_cpp: tuple[flo
         (tilt_x, tilt_y), cycles/px; the peak is refined to a fraction of a bin by parabolas
         through the log-amplitudes of its neighbours.
     """
+    from holopose.pattern.lattice import log_parabola_offset
     amp = np.abs(np.asarray(block)).astype(np.float64)
     oh, ow = amp.shape
     iy, ix = divmod(int(amp.argmax()), ow)
-    logs = np.log(np.maximum(amp, 1e-30))
-    oy = _parabola_offset(float(logs[(iy - 1) % oh, ix]), float(logs[iy, ix]),
-                          float(logs[(iy + 1) % oh, ix]))
-    ox = _parabola_offset(float(logs[iy, (ix - 1) % ow]), float(logs[iy, ix]),
-                          float(logs[iy, (ix + 1) % ow]))
+    oy = log_parabola_offset(amp[(iy - 1) % oh, ix], amp[iy, ix], amp[(iy + 1) % oh, ix])
+    ox = log_parabola_offset(amp[iy, (ix - 1) % ow], amp[iy, ix], amp[iy, (ix + 1) % ow])
     jy = iy if iy < (oh + 1) // 2 else iy - oh          # signed FFT index
     jx = ix if ix < (ow + 1) // 2 else ix - ow
     h, w = shape

@@ -8,14 +8,14 @@ import torch
 from holopose.optics.field import Field
 from holopose.optics.offaxis import (CarrierPeak, NoCarrierError, demodulate, detect_carrier,
                                      sideband_filter)
-from holopose.optics.phase import fit_phase_plane, remove_tilt, unwrap_phase
+from holopose.optics.phase import fit_phase_plane, remove_ramp, remove_tilt, unwrap_phase
 from holopose.optics.propagate import angular_spectrum, frequency_grid, transfer_function
 from holopose.optics.setup import CameraModel, PatternSpec, SetUp
 
 __all__ = ["SetUp", "CameraModel", "PatternSpec", "Field", "CarrierPeak", "NoCarrierError",
            "demodulate", "detect_carrier", "sideband_filter", "propagate", "reconstruct",
            "angular_spectrum", "transfer_function", "frequency_grid", "unwrap_phase",
-           "fit_phase_plane", "remove_tilt"]
+           "fit_phase_plane", "remove_tilt", "remove_ramp"]
 
 
 def propagate(field: Field | Any, z_um: float | torch.Tensor | list[float], setup: SetUp, *,

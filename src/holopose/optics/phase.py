@@ -9,7 +9,7 @@ from skimage.restoration import unwrap_phase as _skimage_unwrap
 
 from holopose.optics.field import Field
 
-__all__ = ["unwrap_phase", "fit_phase_plane", "remove_tilt"]
+__all__ = ["unwrap_phase", "fit_phase_plane", "remove_tilt", "remove_ramp"]
 
 
 def unwrap_phase(phase: Any) -> torch.Tensor:
@@ -66,10 +66,20 @@ def remove_tilt(field: Field | torch.Tensor, *, keep_piston: bool = True
     if values.ndim != 2:
         raise ValueError(f"remove_tilt expects one (H, W) field, got shape {tuple(values.shape)}")
     a, b, c = fit_phase_plane(unwrap_phase(values.angle()), values.abs() ** 2)
-    h, w = values.shape
+    return remove_ramp(field, (a, b), 0.0 if keep_piston else c), (a, b)
+
+
+def remove_ramp(field: Field | torch.Tensor, slope_rad_per_px: tuple[float, float],
+                piston_rad: float = 0.0) -> Field | torch.Tensor:
+    """``field`` (a Field or complex tensor (H, W)) times exp(-i (a u + b v + c)): a known
+    phase ramp taken out, (a, b) = ``slope_rad_per_px``, c = ``piston_rad``, u, v the pixel
+    offsets from the centre pixel (W/2, H/2). A wave of frequency f cycles/px has the slope
+    2 pi f."""
+    values = field.values if isinstance(field, Field) else field
+    h, w = values.shape[-2:]
     v, u = torch.meshgrid(torch.arange(h, dtype=torch.float64, device=values.device) - h // 2,
                           torch.arange(w, dtype=torch.float64, device=values.device) - w // 2,
                           indexing="ij")
-    plane = a * u + b * v + (0.0 if keep_piston else c)
+    plane = slope_rad_per_px[0] * u + slope_rad_per_px[1] * v + piston_rad
     out = values * torch.polar(torch.ones_like(plane), -plane).to(values.dtype)
-    return (field.with_values(out) if isinstance(field, Field) else out), (a, b)
+    return field.with_values(out) if isinstance(field, Field) else out

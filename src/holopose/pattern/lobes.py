@@ -171,8 +171,8 @@ class LobeMeter:
         self.carrier = np.array(setup.carrier_cpp, dtype=np.float64)
         self.g_nominal = setup.pixel_um / setup.pattern.period_um
         # The DC (the specular wave) moves with the surface tilt, 2 tan(beta) / lambda: it is
-        # searched wherever the fundamentals around it stay inside the pupil (+-0.05 rad on
-        # the default set-up), and at least +-0.4 of the lattice frequency from the carrier.
+        # searched wherever the fundamentals around it stay inside the pupil (about +-0.06 rad
+        # on the default set-up), and at least +-0.4 of the lattice frequency from the carrier.
         self.dc_reach_cpp = max(0.4 * self.g_nominal,
                                 setup.passband_radius_cpp - 1.1 * self.g_nominal)
         #: the largest tilt whose wave the DC search reaches, rad

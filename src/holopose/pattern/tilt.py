@@ -19,6 +19,10 @@ TILT_SAMPLES = 256
 #: ``benchmarks/tilt_hologram.py``, 1.3e-5), checked on seed 2 (docs: results/xy.md). It makes
 #: the lattice blind to tilts below about 10 mrad, and says so in the sigma.
 LATTICE_FREQUENCY_FLOOR = 7.5e-5
+#: The same for the phase ramp's tilt, rad: the DC lobe's frequency is pulled by a few urad
+#: by the code's spectrum beside it (it changes with the pose, not with the noise); 2.9 urad
+#: on seed 1 of ``benchmarks/tilt_hologram.py``.
+RAMP_TILT_FLOOR_RAD = 3e-6
 #: How many sigmas the perspective's scale gradient along the tilt must reach before it
 #: decides the tilt's sign (:func:`perspective_gradient`). The sigma is the fits' and
 #: underestimates the scatter on views without perspective: on the orthographic views of
@@ -26,10 +30,6 @@ LATTICE_FREQUENCY_FLOOR = 7.5e-5
 #: ratio reached 7.9 (8 above 5), and 98 of the 100 views in perspective gave more than 10;
 #: checked on seed 4 (docs: results/xy.md).
 PERSPECTIVE_SIGNIFICANCE = 12.0
-#: The same for the phase ramp's tilt, rad: the DC lobe's frequency is pulled by a few urad
-#: by the code's spectrum beside it (it changes with the pose, not with the noise); 2.9 urad
-#: on seed 1 of ``benchmarks/tilt_hologram.py``.
-RAMP_TILT_FLOOR_RAD = 3e-6
 
 
 def _tilt_vectors(gx: np.ndarray, gy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

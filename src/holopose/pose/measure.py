@@ -18,7 +18,7 @@ import torch
 
 from holopose.focus import estimate_z
 from holopose.focus.estimate import talbot_prior_um
-from holopose.optics import demodulate, propagate
+from holopose.optics import demodulate, propagate, remove_ramp
 from holopose.optics._checks import as_real_image
 from holopose.optics.setup import SetUp
 from holopose.pattern.decode import PatternPose, decode_pattern
@@ -120,18 +120,6 @@ def _lobes(img: torch.Tensor, setup: SetUp, origin_px: tuple[int, int] | None, z
     return meter._measure(img, time.perf_counter(), None, z_um, None, False)
 
 
-def flatten_tilt(field: Any, tilt_cpp: tuple[float, float]) -> Any:
-    """``field`` (an optics Field or complex tensor (H, W)) times the conjugate of the ramp
-    exp(2 pi i (f_x u + f_y v)), (u, v) the pixel offsets from the centre pixel."""
-    values = field.values if hasattr(field, "values") else field
-    h, w = values.shape[-2:]
-    v = torch.arange(h, dtype=torch.float64, device=values.device) - h // 2
-    u = torch.arange(w, dtype=torch.float64, device=values.device) - w // 2
-    phase = -2 * math.pi * (tilt_cpp[0] * u[None, :] + tilt_cpp[1] * v[:, None])
-    out = values * torch.polar(torch.ones_like(phase), phase).to(values.dtype)
-    return field.with_values(out) if hasattr(field, "with_values") else out
-
-
 def _quarter_turn_distance(alpha: float) -> float:
     """|alpha| folded onto the square lattice's symmetry: distance to the nearest k pi/2."""
     return abs(math.remainder(alpha, math.pi / 2))
@@ -182,22 +170,23 @@ def measure_pose(hologram: Any, setup: SetUp, *, z_method: str = "talbot",
     times: dict[str, float] = {}
     p, bits = setup.pattern.period_um, setup.pattern.code_bits
 
-    ramp: list[dict[str, float] | None] = [None]
+    # The phase ramp (the tilt) does not depend on Z: the lobes are searched once, with the
+    # first Z tried (which picks their Talbot branch; only their frequencies are used).
+    lobes: list[Any] = []
 
     def decode_at(z: float) -> PatternPose:
-        t0 = time.perf_counter()
-        # The phase ramp first (the lobes, Z given): it is the tilt, and it is flattened after
-        # the refocus, which must see the whole wave (a tilted wave walks as it propagates).
-        lm = _lobes(img, setup, origin_px, z)
-        times["tilt"] = times.get("tilt", 0.0) + (time.perf_counter() - t0) * 1e3
+        if not lobes:
+            t0 = time.perf_counter()
+            lobes.append(_lobes(img, setup, origin_px, z))
+            times["tilt"] = (time.perf_counter() - t0) * 1e3
+        lm = lobes[0]
         t0 = time.perf_counter()
         field_at_z = propagate(demodulate(img, setup, carrier_cpp=setup.carrier_cpp,
                                           origin_px=origin_px, checked=True), z, setup)
+        # Flattened after the refocus, which must see the whole wave (a tilted wave walks as
+        # it propagates).
         if lm is not None and lm.found:
-            ramp[0] = surface_tilt(lm, setup)
-            field_at_z = flatten_tilt(field_at_z, lm.tilt_cpp)
-        else:
-            ramp[0] = None
+            field_at_z = remove_ramp(field_at_z, tuple(2 * math.pi * f for f in lm.tilt_cpp))
         times["reconstruct"] = times.get("reconstruct", 0.0) + (time.perf_counter() - t0) * 1e3
         t0 = time.perf_counter()
         res = decode_pattern(field_at_z, period_um=p, code_bits=bits, pixel_um=setup.pixel_um)
@@ -268,7 +257,9 @@ def measure_pose(hologram: Any, setup: SetUp, *, z_method: str = "talbot",
     return MeasuredPose(x_um=res.x_um, y_um=res.y_um, z_um=z, alpha_rad=res.alpha_rad,
                         decoded=res.decoded, z_method=method, z_fallback=fallback,
                         reason=res.reason, bits_read=res.bits_read, margin=res.margin,
-                        sigma_um=res.sigma_um, times_ms=times, **_tilt_fields(ramp[0], res))
+                        sigma_um=res.sigma_um, times_ms=times,
+                        **_tilt_fields(surface_tilt(lobes[0], setup)
+                                       if lobes and lobes[0] is not None else None, res))
 
 
 def _measure_talbot(img: torch.Tensor, setup: SetUp, z_range_um: tuple[float, float] | None,
