@@ -90,6 +90,7 @@ nav:
       - Reports: guide/reports.md
       - Simulation and datasets: guide/simulation.md
       - Training your own model: guide/training.md
+      - Adapt a learned Z to your instrument: guide/adapt.md
       - Real frames and calibration: real-frames.md
       - The command line: guide/command-line.md
       - File formats: guide/file-formats.md

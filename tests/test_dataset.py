@@ -122,3 +122,25 @@ def test_presets():
 def test_bad_specs(kwargs, msg):
     with pytest.raises(ValueError, match=msg):
         DatasetSpec(**kwargs)
+
+
+def test_the_sweep_presets_are_disjoint_rows_of_one_scenes_z_sweep():
+    from holopose.simulate.dataset import preset, sample_poses
+    setup = hp.SetUp.default()
+    sets = {name: preset(name) for name in ("sweep-train", "sweep-val", "sweep-test")}
+    rows = {name: set(spec.rows.tolist()) for name, spec in sets.items()}
+    assert [len(r) for r in rows.values()] == [13713, 1522, 1791]
+    assert not (rows["sweep-train"] & rows["sweep-test"]) and not (
+        rows["sweep-val"] & rows["sweep-test"]) and not (rows["sweep-train"] & rows["sweep-val"])
+    test = sets["sweep-test"]
+    poses = sample_poses(setup, test, test.rows[:50])
+    # one scene: the same X, Y, alpha, no tilt; Z on the sweep's grid of 185 um / 65,664
+    assert {(p.x_um, p.y_um, p.alpha_rad, p.beta_rad, p.gamma_rad) for p in poses} == {
+        (poses[0].x_um, poses[0].y_um, poses[0].alpha_rad, 0.0, 0.0)}
+    step = 185.0 / 65664
+    for row, p in zip(test.rows[:50], poses):
+        assert p.z_um == pytest.approx(-92.5 + row * step, abs=1e-9)
+        assert abs(p.z_um) <= 70.0
+    # a spec without the sweep keeps the JSON that banks written before it carry
+    assert "z_sweep" not in preset("paper-train").to_json()
+    assert "z_sweep" in test.to_json()

@@ -46,8 +46,10 @@ def _parse_shard(text: str | None) -> tuple[int, int] | None:
 @click.option("--n", type=int, default=None, help="Dataset: number of holograms.")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--preset", type=click.Choice(["paper-full", "paper-train", "paper-val",
-                                             "paper-test"]), default=None,
-              help="A paper dataset (see README for sizes).")
+                                             "paper-test", "sweep-train", "sweep-val",
+                                             "sweep-test"]), default=None,
+              help="A paper dataset: random scenes (paper-*) or one scene's Z sweep "
+                   "(sweep-*; see the Z results page).")
 @click.option("--crop", type=int, default=None, help="Store only a CROP x CROP window.")
 @click.option("--crop-position", type=click.Choice(["centre", "random"]), default="centre",
               show_default=True, help="Where the stored window sits (random: a bank for "

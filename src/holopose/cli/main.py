@@ -17,7 +17,7 @@ from holopose.cli.bench import (bench, bench_pipeline_cmd, bench_simulate_cmd, b
 from holopose.cli.data import merge, simulate
 from holopose.cli.frames import info, reconstruct
 from holopose.cli.measure import calibrate, decode, focus, pose, twin
-from holopose.cli.models import calibrate_z, evaluate, export, train, train_xy_cmd
+from holopose.cli.models import adapt, calibrate_z, evaluate, export, train, train_xy_cmd
 from holopose.cli.streams import demo, report, track
 
 
@@ -32,7 +32,7 @@ def cli() -> None:
 
 
 for _command in (info, reconstruct, simulate, merge, focus, decode, calibrate, twin, pose, train,
-                 train_xy_cmd, evaluate, calibrate_z, export, track, report, demo, bench):
+                 train_xy_cmd, evaluate, calibrate_z, adapt, export, track, report, demo, bench):
     cli.add_command(_command)
 del _command
 

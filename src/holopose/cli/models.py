@@ -1,5 +1,5 @@
 """Commands on learned models: ``train``, ``train-xy``, ``evaluate``, ``calibrate-z``,
-``export``."""
+``adapt``, ``export``."""
 from __future__ import annotations
 
 import click
@@ -156,3 +156,58 @@ def export(model: str, onnx_path: str, batch: int, as_json: bool) -> None:
     from holopose.models.export import export_onnx
     path = export_onnx(model, onnx_path, batch=batch)
     _emit(as_json, {"onnx": str(path)}, f"wrote {path}")
+
+
+# ----------------------------------------------------------------------------------- adapt
+@click.command()
+@click.argument("frames", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@click.option("--setup", "setup_path", required=True, type=click.Path(dir_okay=False),
+              help="The instrument's set-up TOML, calibrated (holopose calibrate): its dot "
+                   "model defines the Talbot Z that labels the copies.")
+@click.option("--out", required=True, type=click.Path(file_okay=False),
+              help="Adaptation folder (the model, its banks and its run); resumes there.")
+@click.option("--model", "base", default=DEFAULT_Z_MODEL, show_default=True,
+              help="The learned model to start from (a name or a path).")
+@click.option("--z-range-um", "z_range", default=None,
+              help="The adapted model's range A:B (default: the base's width, centred on the "
+                   "frames' Talbot Z).")
+@click.option("--copies", type=int, default=240, show_default=True,
+              help="Refocused copies per frame for training.")
+@click.option("--epochs", type=int, default=300, show_default=True)
+@click.option("--threads", type=int, default=0, help="CPU threads (default: torch's).")
+@click.option("--check-frames", type=int, default=24, show_default=True,
+              help="Refocused copies at random dz on which the base and the adapted model are "
+                   "compared (and the model card's crop spread is measured).")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--page", type=int, default=0, show_default=True,
+              help="Page of multi-page frame files.")
+@_json_opt
+@_friendly
+def adapt(frames: tuple[str, ...], setup_path: str, out: str, base: str, z_range: str | None,
+          copies: int, epochs: int, threads: int, check_frames: int, seed: int, page: int,
+          as_json: bool) -> None:
+    """Bring a learned Z model to your instrument from your own FRAMES: their object waves,
+    refocused by known dz and put back into the frames, labelled by each frame's Talbot Z plus
+    dz, fine-tune MODEL (about 20-25 min for one 1024 px frame on two CPU cores). Use the result
+    with `holopose focus --method OUT` or `pose --z-method OUT`."""
+    from pathlib import Path
+
+    from holopose.focus.adapt import AdaptConfig, adapt_model
+    from holopose.io import read_image
+    imgs = [read_image(f, page=page) for f in frames]
+    setup = _load_setup(setup_path, imgs[0].shape)
+    config = AdaptConfig(base=base, z_range_um=_parse_range(z_range) if z_range else None,
+                         copies=copies, epochs=epochs, threads=threads, seed=seed,
+                         check_frames=check_frames)
+    res = adapt_model(imgs, setup, out, config, frame_names=[Path(f).name for f in frames],
+                      progress=not as_json)
+    chk = res.check
+    text = (f"adapted model: {res.model} (Z {res.z_range_um[0]:.1f}..{res.z_range_um[1]:.1f} "
+            f"um; frames' Talbot Z "
+            + ", ".join(f"{z:.2f} +- {s:.2f}" for z, s in zip(res.frames_z_um,
+                                                               res.frames_sigma_um))
+            + f" um; {res.seconds / 60:.1f} min)\n"
+            f"  check on {chk['frames']} refocused copies of these frames (not an independent "
+            f"test): base MAE {chk['base']['mae_um']:.2f} um, adapted "
+            f"{chk['adapted']['mae_um']:.2f} um (max {chk['adapted']['max_um']:.2f} um)")
+    _emit(as_json, res.to_dict(), text)

@@ -99,14 +99,17 @@ class ZEstimate(float):
                                     else None)}
 
 
-_MODEL_CACHE: dict[str, Any] = {}
+_MODEL_CACHE: dict[tuple[str, int | None], Any] = {}
 
 
 def _model(method: str):
-    from holopose.models.store import load_model
-    if method not in _MODEL_CACHE:
-        _MODEL_CACHE[method] = load_model(method)
-    return _MODEL_CACHE[method]
+    from holopose.models.store import load_model, model_paths
+    # A model file may be rewritten (a resumed or repeated adaptation): key on its mtime.
+    weights = model_paths(method)[0]
+    key = (method, weights.stat().st_mtime_ns if weights.exists() else None)
+    if key not in _MODEL_CACHE:
+        _MODEL_CACHE[key] = load_model(method)
+    return _MODEL_CACHE[key]
 
 
 def estimate_z(hologram: Any, setup: SetUp, *, method: str = DEFAULT_Z_MODEL,

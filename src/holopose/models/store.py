@@ -31,8 +31,12 @@ def git_commit() -> str | None:
 
 
 def model_paths(path: str | os.PathLike[str]) -> tuple[Path, Path]:
-    """(weights, metadata) paths of a model given by either file or their common stem."""
+    """(weights, metadata) paths of a model given by either file, their common stem, or a
+    folder that holds ``model.safetensors`` and ``model.json`` (what ``holopose adapt``
+    writes)."""
     p = Path(path)
+    if p.is_dir():
+        p = p / "model"
     stem = p.with_suffix("") if p.suffix in (".safetensors", ".json") else p
     return stem.with_suffix(".safetensors"), stem.with_suffix(".json")
 

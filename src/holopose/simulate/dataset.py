@@ -56,6 +56,9 @@ class DatasetSpec:
             frame, drawn per row; stored in /windows) -- a bank of crops for training.
         noise: camera noise on.
         name: a label (the preset name).
+        z_sweep: Z of parent row i is the i-th of ``n_total`` evenly spaced values over
+            ``z_range_um`` (a dense sweep of one scene, the seed paper's protocol read as a
+            sweep) instead of a uniform draw.
     """
 
     n_total: int
@@ -71,6 +74,7 @@ class DatasetSpec:
     crop_position: str = "centre"
     noise: bool = True
     name: str = "custom"
+    z_sweep: bool = False
 
     def __post_init__(self) -> None:
         if isinstance(self.z_range_um, list):
@@ -109,6 +113,9 @@ class DatasetSpec:
 
     def to_json(self) -> str:
         data = dataclasses.asdict(self)
+        if not self.z_sweep:
+            # Banks written before the field existed keep their spec text (and resume).
+            del data["z_sweep"]
         return json.dumps(data, sort_keys=True)
 
     @classmethod
@@ -128,6 +135,9 @@ def _split(seed: int, n_total: int, sizes: Iterable[int]) -> list[tuple[int, ...
 
 _PAPER_SEED, _TEST_SEED = 2025, 2026
 _FULL_Z = (-92.5, 92.5)
+_SWEEP_SEED = 2027
+_SWEEP_XY_UM = (1003.7, 998.2)
+_SWEEP_ALPHA_RAD = 0.02
 
 
 def _presets() -> dict[str, Callable[[], DatasetSpec]]:
@@ -146,7 +156,26 @@ def _presets() -> dict[str, Callable[[], DatasetSpec]]:
         # Its own seed stream: no pose or noise draw is shared with the training sets.
         return DatasetSpec(1791, (-70.0, 70.0), seed=_TEST_SEED, name="paper-test")
 
-    return {"paper-full": full, "paper-train": train, "paper-val": val, "paper-test": test}
+    # The sweep reading of the paper: one scene (X, Y, alpha fixed, no tilt), 65,665 Z evenly
+    # spaced over 185 um (2.8 nm apart); training, validation and test holograms are disjoint
+    # rows of that one sweep, the test rows those within the paper's 140 um.
+    sweep = dict(x_um=_SWEEP_XY_UM[0], y_um=_SWEEP_XY_UM[1], alpha_rad=_SWEEP_ALPHA_RAD,
+                 tilt_max_rad=0.0, z_sweep=True)
+
+    def sweep_rows() -> list[tuple[int, ...]]:
+        perm = np.random.default_rng([_SWEEP_SEED, 0x5EED]).permutation(65665)
+        train_rows, val_rows = perm[:13713], perm[13713:13713 + 1522]
+        z = _FULL_Z[0] + (_FULL_Z[1] - _FULL_Z[0]) * perm[13713 + 1522:] / 65664
+        test_rows = perm[13713 + 1522:][np.abs(z) <= 70.0][:1791]
+        return [tuple(int(i) for i in np.sort(r)) for r in (train_rows, val_rows, test_rows)]
+
+    def sweep_set(k: int, name: str) -> Callable[[], DatasetSpec]:
+        return lambda: DatasetSpec(65665, _FULL_Z, seed=_SWEEP_SEED, indices=sweep_rows()[k],
+                                   name=name, **sweep)
+
+    return {"paper-full": full, "paper-train": train, "paper-val": val, "paper-test": test,
+            "sweep-train": sweep_set(0, "sweep-train"), "sweep-val": sweep_set(1, "sweep-val"),
+            "sweep-test": sweep_set(2, "sweep-test")}
 
 
 PRESETS = _presets()
@@ -155,7 +184,9 @@ PRESETS = _presets()
 def preset(name: str, *, crop: int | None = None) -> DatasetSpec:
     """A named preset: paper-full (65,665 over 185 um), paper-train (13,713) and paper-val
     (1,522) -- together the 15,235 subset of paper-full -- and paper-test (1,791 over 140 um,
-    its own seed)."""
+    its own seed): random scenes. sweep-train (13,713), sweep-val (1,522) and sweep-test
+    (1,791 within +-70 um): disjoint rows of one scene's 65,665-step Z sweep over 185 um (the
+    paper's protocol read as a sweep)."""
     if name not in PRESETS:
         raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
     spec = PRESETS[name]()
@@ -182,6 +213,9 @@ def sample_poses(setup: SetUp, spec: DatasetSpec, rows: np.ndarray | None = None
     for i in rows:
         rng = np.random.default_rng([spec.seed, int(i), 1])
         z = rng.uniform(*spec.z_range_um)
+        if spec.z_sweep:
+            z0, z1 = spec.z_range_um
+            z = z0 + (z1 - z0) * int(i) / max(1, spec.n_total - 1)
         x = spec.x_um if spec.x_um is not None else rng.uniform(lo, hi)
         y = spec.y_um if spec.y_um is not None else rng.uniform(lo, hi)
         a = spec.alpha_rad if spec.alpha_rad is not None else rng.uniform(-spec.alpha_max_rad,
