@@ -313,8 +313,10 @@ def adapt_model(frames: Sequence[Any], setup: SetUp, out: str | os.PathLike[str]
     out.mkdir(parents=True, exist_ok=True)
     digests = [_frame_digest(i) for i in imgs]
     state_path = out / "adapt.json"
+    # Threads change the speed, not the result: a resumed call may use others.
     identity = {"format": STATE_FORMAT, "frames": digests, "setup": setup.to_dict(),
-                "config": dataclasses.asdict(config)}
+                "config": {k: v for k, v in dataclasses.asdict(config).items()
+                           if k != "threads"}}
     state: dict[str, Any] = {}
     if state_path.exists():
         state = json.loads(state_path.read_text())
@@ -387,6 +389,10 @@ def adapt_model(frames: Sequence[Any], setup: SetUp, out: str | os.PathLike[str]
                               "frames": config.check_frames, "seed": config.seed,
                               "shape": list(imgs[0].shape), "grid": 7,
                               "command": "holopose adapt (refocused copies of its frames)"}
+    if "alpha_max_rad" in base.metadata:
+        # The copies hold the frames' own angle; the angles the base learned are kept as the
+        # bound measure_pose checks (benchmarks/adapt_instruments.py tests other angles).
+        meta["alpha_max_rad"] = base.metadata["alpha_max_rad"]
     meta["adapted_on"] = {
         "frames": [{"name": n, "sha256_16": d, "shape": list(imgs[0].shape),
                     "talbot_z_um": z, "talbot_sigma_um": s}

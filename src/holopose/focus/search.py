@@ -51,8 +51,11 @@ class FocusResult:
 
 
 #: Smallest classical sigma, um: the quadrants of a frame share its noise-free systematic
-#: errors, which their scatter does not show (benchmarks/z_coverage.py --classical, seed 1).
-CLASSICAL_SIGMA_FLOOR_UM = 0.1
+#: errors, which their scatter does not show. On frames with every real-frame effect (relief
+#: dots with rims, aberrations, dust, the dot model known) the criterion's peak sits 0.11 um
+#: from Z's definition on average, 0.12 um RMS (benchmarks/z_coverage.py --classical --seed 1,
+#: effects); 0.1 before, which covered 87 % of the seed-2 frames within 2 sigma.
+CLASSICAL_SIGMA_FLOOR_UM = 0.12
 
 
 def auto_crop(setup: SetUp, edge: float = 0.1) -> int | None:
