@@ -35,8 +35,10 @@ def track(source: str, out: str, serve: str | None, reread_every: int, max_frame
     """Track the pattern through SOURCE and write one pose per frame.
 
     SOURCE: a multi-page TIFF, a folder of images, a .npy stack (N, H, W), a video (.mp4,
-    .avi, ...), sim:lissajous?frames=N&seed=S (a simulated live stream), or camera:CTI_FILE
-    (GenICam through harvesters).
+    .avi, ...), sim:lissajous?frames=N&seed=S (a simulated live stream), camera:CTI_FILE
+    (GenICam through harvesters), or pylon:[SERIAL][?FEATURE=VALUE&...] (a Basler camera
+    through pypylon, e.g. "pylon:?ExposureTime=500&Gain=3&PixelFormat=Mono12"; the
+    features are set before grabbing, a frame the camera lost is an error record).
     """
     from holopose.runtime import tune_allocator
     from holopose.track import CsvSink, JsonLinesSink, Tracker, open_source, run_tracking
@@ -45,38 +47,42 @@ def track(source: str, out: str, serve: str | None, reread_every: int, max_frame
     if out_path.exists() and not overwrite:
         raise FileExistsError(f"{out} exists; pass --overwrite to replace it")
     setup = _load_setup(setup_path)
-    kw = {"fps": fps} if fps is not None and not source.startswith(("sim:", "camera:")) else {}
+    live = source.startswith(("sim:", "camera:", "pylon:"))
+    kw = {"fps": fps} if fps is not None and not live else {}
     src = open_source(source, setup=setup, **kw)
     first = None
     frames = iter(src)
-    # The set-up's shape follows the stream's frames (a cropped camera, a 768 x 768 stack).
-    for frame in frames:
-        first = frame
-        break
-    if first is None:
-        raise ValueError(f"{source} holds no frames")
-    if first.image is not None and tuple(first.image.shape) != setup.shape:
-        setup = setup.replace(shape=tuple(int(s) for s in first.image.shape))
+    try:   # a camera source is released however the run ends
+        # The set-up's shape follows the stream's frames (a cropped camera, a 768 x 768 stack).
+        for frame in frames:
+            first = frame
+            break
+        if first is None:
+            raise ValueError(f"{source} holds no frames")
+        if first.image is not None and tuple(first.image.shape) != setup.shape:
+            setup = setup.replace(shape=tuple(int(s) for s in first.image.shape))
 
-    def all_frames():
-        yield first
-        yield from frames
+        def all_frames():
+            yield first
+            yield from frames
 
-    tracker = Tracker(setup, reread_every=reread_every, z_prior_um=z_prior_um)
-    publishers = []
-    if serve:
-        publishers.append(_publisher(serve, wait_clients, as_json))
-    sink = JsonLinesSink(out_path) if out_path.suffix.lower() in (".jsonl", ".ndjson") \
-        else CsvSink(out_path)
-    try:
-        total = len(src) if hasattr(src, "__len__") else None
-        summary = run_tracking(all_frames(), tracker, sinks=[sink], publishers=publishers,
-                               max_frames=max_frames, progress=not as_json, total=total)
+        tracker = Tracker(setup, reread_every=reread_every, z_prior_um=z_prior_um)
+        publishers = []
+        if serve:
+            publishers.append(_publisher(serve, wait_clients, as_json))
+        sink = JsonLinesSink(out_path) if out_path.suffix.lower() in (".jsonl", ".ndjson") \
+            else CsvSink(out_path)
+        try:
+            total = len(src) if hasattr(src, "__len__") else None
+            summary = run_tracking(all_frames(), tracker, sinks=[sink], publishers=publishers,
+                                   max_frames=max_frames, progress=not as_json, total=total)
+        finally:
+            sink.close()
+            for pub in publishers:
+                summary_stats = pub.stats()
+                pub.close()
     finally:
-        sink.close()
-        for pub in publishers:
-            summary_stats = pub.stats()
-            pub.close()
+        getattr(frames, "close", lambda: None)()
     summary["out"] = str(out_path)
     if serve:
         summary["stream"] = summary_stats

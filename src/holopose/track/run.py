@@ -29,8 +29,10 @@ def run_tracking(source: Iterable[Frame], tracker: Tracker, *, sinks: Sequence[A
         progress: show a progress bar with the tracking rate (frames/s).
         total: number of frames for the progress bar (default ``len(source)`` if known).
 
-    A frame the source could not read, or one the tracker refuses (another size, NaN), gives
-    a record with mode "error" and a note, and the stream goes on.
+    A frame the source could not read (or one a camera lost), or one the tracker refuses
+    (another size, NaN), gives a record with mode "error" and a note, and the stream goes on.
+    The source's iterator is closed when the run ends, however it ends (a camera source
+    then stops grabbing and releases the camera).
 
     Returns:
         a summary: frames, counts per mode, tracking time per frame (median, ms, the tracker's
@@ -50,8 +52,9 @@ def run_tracking(source: Iterable[Frame], tracker: Tracker, *, sinks: Sequence[A
     count = 0
     t_start = time.perf_counter()
     track_s = 0.0
+    frames = iter(source)
     try:
-        for frame in source:
+        for frame in frames:
             if max_frames is not None and count >= max_frames:
                 break
             if frame.image is None:
@@ -80,6 +83,7 @@ def run_tracking(source: Iterable[Frame], tracker: Tracker, *, sinks: Sequence[A
                                 mode=record["mode"])
     finally:
         bar.close()
+        getattr(frames, "close", lambda: None)()
     wall = time.perf_counter() - t_start
     all_ms = [t for v in times.values() for t in v]
     return {

@@ -26,7 +26,7 @@ import math
 import os
 import re
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -37,8 +37,8 @@ import numpy as np
 from holopose.io.readers import PILLOW_READ, SUPPORTED_READ, read_image, read_stack
 
 __all__ = ["Frame", "FrameSource", "TiffStackSource", "FolderSource", "VideoSource",
-           "ArraySource", "SimulatedSource", "CameraSource", "open_source", "natural_key",
-           "VIDEO_SUFFIXES"]
+           "ArraySource", "SimulatedSource", "CameraSource", "PylonSource", "open_source",
+           "natural_key", "VIDEO_SUFFIXES", "PYLON_PIXEL_FORMATS"]
 
 #: File suffixes :func:`open_source` hands to :class:`VideoSource`.
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mkv", ".mov")
@@ -454,21 +454,11 @@ class CameraSource(FrameSource):
         if isinstance(device_index, bool) or not isinstance(device_index, (int, np.integer)) \
                 or device_index < 0:
             raise ValueError(f"device_index must be an integer >= 0, got {device_index!r}")
-        if frames is not None and (isinstance(frames, bool)
-                                   or not isinstance(frames, (int, np.integer)) or frames < 1):
-            raise ValueError(f"frames must be None or an integer >= 1, got {frames!r}")
-        if isinstance(timeout_s, bool) or not isinstance(timeout_s, (int, float)) \
-                or not math.isfinite(timeout_s) or timeout_s <= 0:
-            raise ValueError(f"timeout_s must be a finite number of seconds > 0, got "
-                             f"{timeout_s!r}")
-        if isinstance(max_timeouts, bool) or not isinstance(max_timeouts, (int, np.integer)) \
-                or max_timeouts < 1:
-            raise ValueError(f"max_timeouts must be an integer >= 1, got {max_timeouts!r}")
         self.cti_path = p
         self.device_index = int(device_index)
-        self.frames = None if frames is None else int(frames)
-        self.timeout_s = float(timeout_s)
-        self.max_timeouts = int(max_timeouts)
+        self.frames = _check_frames(frames)
+        self.timeout_s = _check_timeout(timeout_s)
+        self.max_timeouts = _check_max_timeouts(max_timeouts)
         self._harvester_class = _harvester_class()
 
     def __iter__(self) -> Iterator[Frame]:
@@ -550,6 +540,28 @@ class CameraSource(FrameSource):
             raise
 
 
+def _check_frames(frames: Any) -> int | None:
+    if frames is not None and (isinstance(frames, bool)
+                               or not isinstance(frames, (int, np.integer)) or frames < 1):
+        raise ValueError(f"frames must be None or an integer >= 1, got {frames!r}")
+    return None if frames is None else int(frames)
+
+
+def _check_timeout(timeout_s: Any) -> float:
+    if isinstance(timeout_s, bool) or not isinstance(timeout_s, (int, float)) \
+            or not math.isfinite(timeout_s) or timeout_s <= 0:
+        raise ValueError(f"timeout_s must be a finite number of seconds > 0, got "
+                         f"{timeout_s!r}")
+    return float(timeout_s)
+
+
+def _check_max_timeouts(max_timeouts: Any) -> int:
+    if isinstance(max_timeouts, bool) or not isinstance(max_timeouts, (int, np.integer)) \
+            or max_timeouts < 1:
+        raise ValueError(f"max_timeouts must be an integer >= 1, got {max_timeouts!r}")
+    return int(max_timeouts)
+
+
 def _harvester_class() -> Any:
     try:
         from harvesters.core import Harvester
@@ -599,34 +611,439 @@ def _buffer_time_s(buffer: Any) -> float | None:
     return None
 
 
+# --------------------------------------------------------------------------- pylon camera
+#: The pixel formats :class:`PylonSource` takes: grey, unpacked, one value a pixel (Mono8 as
+#: uint8, the others as uint16 with the camera's DN, e.g. 0..4095 for Mono12).
+PYLON_PIXEL_FORMATS = ("Mono8", "Mono10", "Mono12", "Mono14", "Mono16")
+
+#: Source parameters a ``pylon:`` query may hold beside the camera's features (lower case: no
+#: GenICam feature is named so).
+_PYLON_PARAMS = {"frames": int, "timeout_s": float}
+
+#: The rank of the features that others depend on; the rest follow in the order given. The
+#: pixel format and binning change the largest ROI, the ROI's size bounds its offsets, an
+#: ``...Auto`` or ``...Enable`` switch decides whether the value it governs is writable or used.
+_FEATURE_RANK = {"PixelFormat": 0, "BinningHorizontal": 1, "BinningVertical": 1,
+                 "DecimationHorizontal": 1, "DecimationVertical": 1, "Width": 2, "Height": 2,
+                 "OffsetX": 3, "OffsetY": 3}
+_SWITCH_RANK = 4
+_OTHER_RANK = 5
+
+#: pylon's block id when the transport reports none.
+_NO_BLOCK_ID = 2 ** 64 - 1
+#: GigE Vision 1 block ids are 16 bits and wrap from 65535 to 1 (0 is never used).
+_GEV1_MAX_BLOCK_ID = 0xFFFF
+
+
+def _feature_rank(name: str) -> int:
+    if name in _FEATURE_RANK:
+        return _FEATURE_RANK[name]
+    return _SWITCH_RANK if name.endswith(("Auto", "Enable")) else _OTHER_RANK
+
+
+class PylonSource(FrameSource):
+    """Frames from a Basler camera through pylon (``pypylon``).
+
+    ``pypylon`` is optional: ``pip install holopose[pylon]`` (its wheel brings the pylon
+    runtime). With the environment variable ``PYLON_CAMEMU=N`` pylon lists N emulated cameras
+    (serials ``0815-0000``, ...), which stream test patterns or a folder of images.
+
+    Args:
+        serial: the camera's serial number; "" takes the first camera pylon lists.
+        features: GenICam features to set before grabbing, name -> value, as a mapping or
+            (name, value) pairs (pairs keep repeated selectors in order). A value may be a
+            string (typed from the feature: integer, float, boolean 0/1/true/false, an
+            enumeration's entry, a string; a command is executed for a true value) or of the
+            feature's own type. The pixel format, binning and decimation are set first, then
+            the ROI's Width and Height, then its offsets (zeroed before the size when given,
+            so that an old offset cannot bound the new size), then ``...Auto`` and
+            ``...Enable`` switches, then the others in the order given. An
+            ``AcquisitionFrameRate`` switches ``AcquisitionFrameRateEnable`` on unless that
+            is given too. Units are the camera's: ExposureTime in us, Gain in dB,
+            AcquisitionFrameRate in 1/s.
+        frames: number of frames to deliver, drops included (None: until the consumer stops).
+        timeout_s: how long to wait for each frame, s.
+        max_timeouts: this many timeouts (or failed waits) in a row end the stream with an
+            error frame.
+
+    Frames:
+
+    - ``index`` is the camera's block id counted from the first frame's; a gap in the block
+      ids yields one error frame per missing id (``error`` starts with "dropped"), counted in
+      :attr:`dropped`, with a time interpolated between its neighbours. A 16-bit GigE Vision
+      block id that wraps (65535 to 1) is followed; an id that goes back otherwise (the
+      camera restarted) continues the index without a drop.
+    - ``t_s`` is the camera's timestamp relative to the first frame's, s (ticks of
+      ``GevTimestampTickFrequency`` where the camera has it, else ns); when the camera gives
+      none (0, as the emulation does), the host's monotonic time since the first frame came.
+    - ``image`` is uint8 for Mono8, uint16 for Mono10/12/14/16 (:data:`PYLON_PIXEL_FORMATS`),
+      copied out of the grab buffer, which goes back to the camera before the frame is
+      yielded. A grab the camera reports as failed (an incomplete frame) is an error frame
+      with pylon's description; a timeout yields no frame.
+
+    A camera that does not match ``serial``, or no camera at all, raises ``ValueError`` when
+    the source is built. The camera is opened at the start of each iteration and its
+    features set then: an unknown feature, one that is not writable, a value out of range or
+    not among an enumeration's entries, or a pixel format that is not grey and unpacked raise
+    ``ValueError`` before the first frame, naming the feature and what it accepts. Grabbing
+    stops and the camera is closed when the iteration ends: at the end of the stream, on an
+    error, or when the consumer stops (``break``, an exception, KeyboardInterrupt).
+    """
+
+    def __init__(self, serial: str = "", features: Mapping[str, Any] |
+                 Sequence[tuple[str, Any]] = (), *, frames: int | None = None,
+                 timeout_s: float = 1.0, max_timeouts: int = 3):
+        if not isinstance(serial, str):
+            raise TypeError(f"serial must be a string, got {type(serial).__name__}")
+        pairs = list(features.items()) if isinstance(features, Mapping) else list(features)
+        for pair in pairs:
+            if not (isinstance(pair, tuple) and len(pair) == 2 and isinstance(pair[0], str)
+                    and pair[0]):
+                raise ValueError(f"features must map feature names to values, got {pair!r}")
+        self.frames = _check_frames(frames)
+        self.timeout_s = _check_timeout(timeout_s)
+        self.max_timeouts = _check_max_timeouts(max_timeouts)
+        self.features: list[tuple[str, Any]] = sorted(pairs, key=lambda p: _feature_rank(p[0]))
+        self._pylon, self._genicam = _pylon_module()
+        self._device = _find_pylon_device(self._pylon, serial.strip())
+        self.serial: str = str(self._device.GetSerialNumber())
+        self.model: str = str(self._device.GetModelName())
+        #: Frames the camera or the link lost in the last iteration (gaps in the block ids).
+        self.dropped = 0
+        self._camera: Any = None
+
+    @property
+    def is_open(self) -> bool:
+        """True while an iteration holds the camera open."""
+        return self._camera is not None
+
+    def __iter__(self) -> Iterator[Frame]:
+        pylon = self._pylon
+        camera = pylon.InstantCamera(pylon.TlFactory.GetInstance().CreateDevice(self._device))
+        self.dropped = 0
+        try:
+            camera.Open()
+            self._camera = camera
+            nodes = camera.GetNodeMap()
+            self._configure(nodes)
+            tick_hz = _tick_frequency(nodes)
+            camera.StartGrabbing(pylon.GrabStrategy_OneByOne)
+            yield from self._loop(camera, tick_hz)
+        finally:
+            self._camera = None
+            _quietly(camera.StopGrabbing)
+            _quietly(camera.Close)
+            _quietly(camera.DestroyDevice)
+
+    # ------------------------------------------------------------------ set-up
+    def _configure(self, nodes: Any) -> None:
+        where = f"pylon camera {self.serial} ({self.model})"
+        names = [name for name, _ in self.features]
+        fmt = nodes.GetNode("PixelFormat")
+        entries = _enum_values(self._genicam, fmt) if _is_valid(fmt) else []
+        offered = [v for v in entries if v in PYLON_PIXEL_FORMATS]
+        wanted = [str(v) for name, v in self.features if name == "PixelFormat"]
+        current = wanted[-1] if wanted else str(fmt.ToString()) if _is_valid(fmt) else "Mono8"
+        if current not in PYLON_PIXEL_FORMATS and (current in entries or not wanted):
+            # Refused before any feature is set: the camera keeps its settings.
+            raise ValueError(f"{where}: pixel format {current} is not grey and unpacked; "
+                             f"holopose takes {', '.join(PYLON_PIXEL_FORMATS)}: give "
+                             f"PixelFormat={offered[0] if offered else 'Mono8'} (this camera "
+                             f"offers {', '.join(offered) or 'none of them'})")
+        for axis, size in (("OffsetX", "Width"), ("OffsetY", "Height")):
+            if axis in names and size in names:
+                node = nodes.GetNode(axis)
+                if _is_valid(node) and self._genicam.IsWritable(node):
+                    _quietly(lambda node=node: node.SetValue(node.GetMin()))
+        for name, value in self.features:
+            _set_feature(self._genicam, nodes, name, value, where)
+            if name == "AcquisitionFrameRate" and "AcquisitionFrameRateEnable" not in names:
+                enable = nodes.GetNode("AcquisitionFrameRateEnable")
+                if _is_valid(enable) and self._genicam.IsWritable(enable):
+                    enable.SetValue(True)
+
+    # ------------------------------------------------------------------ grabbing
+    def _retrieve(self, camera: Any) -> Any:
+        """The next grab result, or None when none came within ``timeout_s``."""
+        result = camera.RetrieveResult(max(1, round(self.timeout_s * 1e3)),
+                                       self._pylon.TimeoutHandling_Return)
+        return result if result is not None and result.IsValid() else None
+
+    def _loop(self, camera: Any, tick_hz: float) -> Iterator[Frame]:
+        guard = _ShapeGuard()
+        host_start = time.monotonic()    # until the first frame comes, then its arrival
+        first_came = False
+        cam_start: int | None = None
+        cam_zero_s = 0.0
+        last_block: int | None = None
+        last_index, last_t = -1, 0.0
+        delivered = 0
+        failures, why = 0, ""
+        while self.frames is None or delivered < self.frames:
+            try:
+                result = self._retrieve(camera)
+                why = "" if result is not None else (
+                    f"no frame from the camera within {self.timeout_s:g} s")
+            except Exception as exc:  # the camera was unplugged, the link went down, ...
+                result, why = None, f"waiting for a frame failed ({_error_text(exc)})"
+            now = time.monotonic()
+            if result is not None and not first_came:
+                host_start, first_came = now, True
+            host_t = now - host_start
+            if result is None:
+                failures += 1
+                if failures >= self.max_timeouts:
+                    yield Frame(last_index + 1, host_t, None,
+                                f"frame {last_index + 1}: {why}, {failures} times in a row; "
+                                f"the stream ends")
+                    return
+                continue
+            failures = 0
+            try:
+                block = int(result.GetBlockID())
+                ticks = int(result.GetTimeStamp())
+                if result.GrabSucceeded():
+                    raw, error = _grab_image(self._pylon, result), ""
+                else:
+                    raw, error = None, (f"the camera reports a failed grab: "
+                                        f"{result.GetErrorDescription()} (error code "
+                                        f"{int(result.GetErrorCode()):#x})")
+            except Exception as exc:
+                block, ticks = _NO_BLOCK_ID, 0
+                raw, error = None, f"cannot read the grab result ({_error_text(exc)})"
+            finally:
+                _quietly(result.Release)
+            steps = _block_steps(last_block, block)
+            index = last_index + steps
+            previous_block = last_block
+            if block != _NO_BLOCK_ID:
+                last_block = block
+            if ticks > 0:
+                if cam_start is None:   # from the first frame with one, at its host time
+                    cam_start, cam_zero_s = ticks, host_t
+                t_s = cam_zero_s + (ticks - cam_start) / tick_hz
+            else:
+                t_s = host_t
+            for k in range(last_index + 1, index):
+                if self.frames is not None and delivered >= self.frames:
+                    return
+                self.dropped += 1
+                t_k = last_t + (t_s - last_t) * (k - last_index) / steps
+                yield Frame(k, t_k, None, f"dropped: frame {k} never came from the camera "
+                            f"(block ids {previous_block} to {block})")
+                delivered += 1
+            if self.frames is not None and delivered >= self.frames:
+                return
+            last_index, last_t = index, t_s
+            if raw is None:
+                yield Frame(index, t_s, None, f"frame {index}: {error}")
+            else:
+                yield guard.frame(index, t_s, raw)
+            delivered += 1
+
+
+def _block_steps(last: int | None, block: int) -> int:
+    """How many frames on from the block id ``last`` the block id ``block`` is (1: the next,
+    more: some were lost); 1 when either is unknown or the ids went back (not a wrap)."""
+    if last is None or block == _NO_BLOCK_ID or last == _NO_BLOCK_ID:
+        return 1
+    if block > last:
+        return block - last
+    if last <= _GEV1_MAX_BLOCK_ID and last > _GEV1_MAX_BLOCK_ID - 1024 and block < 1024:
+        return block + _GEV1_MAX_BLOCK_ID - last      # 65535 -> 1 is one step
+    return 1
+
+
+def _grab_image(pylon: Any, result: Any) -> np.ndarray:
+    """The grab result's image, (H, W) uint8 or uint16, copied out of the buffer."""
+    pixel_type = result.GetPixelType()
+    if not pylon.IsMono(pixel_type) or pylon.IsPacked(pixel_type):
+        raise ValueError(f"pixel type {pixel_type:#x} is not grey and unpacked (expected "
+                         f"{', '.join(PYLON_PIXEL_FORMATS)})")
+    return np.asarray(result.GetArray())   # GetArray copies the buffer
+
+
+def _pylon_module() -> tuple[Any, Any]:
+    """pypylon's (pylon, genicam) modules."""
+    try:
+        from pypylon import genicam, pylon
+    except ImportError as exc:
+        raise ImportError("PylonSource needs pypylon (Basler pylon): pip install "
+                          "holopose[pylon]") from exc
+    return pylon, genicam
+
+
+def _find_pylon_device(pylon: Any, serial: str) -> Any:
+    devices = list(pylon.TlFactory.GetInstance().EnumerateDevices())
+    if not devices:
+        raise ValueError("pylon finds no camera: connect a Basler camera (and check that no "
+                         "other program holds it), or set PYLON_CAMEMU=1 for an emulated one")
+    if not serial:
+        return devices[0]
+    for device in devices:
+        if str(device.GetSerialNumber()) == serial:
+            return device
+    found = ", ".join(f"{d.GetSerialNumber()} ({d.GetModelName()})" for d in devices)
+    raise ValueError(f"no pylon camera with serial {serial!r}; pylon finds {found}")
+
+
+def _tick_frequency(nodes: Any) -> float:
+    """Camera timestamp ticks per second: GigE cameras say it, USB3 ones count ns."""
+    node = nodes.GetNode("GevTimestampTickFrequency")
+    try:
+        if _is_valid(node):
+            hz = float(node.GetValue())
+            if hz > 0:
+                return hz
+    except Exception:
+        pass
+    return 1e9
+
+
+def _is_valid(node: Any) -> bool:
+    # pypylon returns a placeholder (IsValid() False) for a name the camera lacks.
+    return node is not None and bool(getattr(node, "IsValid", lambda: True)())
+
+
+def _enum_values(genicam: Any, node: Any) -> list[str]:
+    try:
+        return [str(e.GetSymbolic()) for e in node.GetEntries() if genicam.IsAvailable(e)]
+    except Exception:
+        return []
+
+
+_ACCESS = {0: "not implemented", 1: "not available", 2: "write-only", 3: "read-only",
+           4: "read-write"}
+_TRUE, _FALSE = ("1", "true", "yes", "on"), ("0", "false", "no", "off")
+
+
+def _set_feature(genicam: Any, nodes: Any, name: str, value: Any, where: str) -> None:
+    """Set one GenICam feature from a string or a typed value; ValueError in words."""
+    node = nodes.GetNode(name)
+    if not _is_valid(node):
+        import difflib
+        known = [n.GetNode().GetName() for n in nodes.GetNodes()]
+        close = difflib.get_close_matches(name, known, n=3, cutoff=0.6)
+        raise ValueError(f"{where} has no feature {name!r}"
+                         + (f"; did you mean {' or '.join(close)}?" if close else ""))
+    if not genicam.IsWritable(node):
+        access = _ACCESS.get(int(node.GetAccessMode()), "not writable")
+        hint = ""
+        auto = nodes.GetNode(name + "Auto")
+        if _is_valid(auto) and genicam.IsReadable(auto) and str(auto.ToString()) != "Off":
+            hint = f" ({name}Auto is {auto.ToString()}: add {name}Auto=Off before it)"
+        raise ValueError(f"{where}: feature {name} is {access}, it cannot be set{hint}")
+    text = str(value).strip() if not isinstance(value, (bool, int, float)) else None
+    shown = f"{name}={value!r}"
+    try:
+        if isinstance(node, genicam.IEnumeration):
+            allowed = _enum_values(genicam, node)
+            if str(value) not in allowed:
+                raise ValueError(f"{where}: {shown} is not one of {name}'s entries: "
+                                 f"{', '.join(allowed)}")
+            node.FromString(str(value))
+        elif isinstance(node, genicam.IBoolean):
+            node.SetValue(_as_bool(value, text, f"{where}: {shown} is not a boolean "
+                                                "(0/1/true/false)"))
+        elif isinstance(node, genicam.IInteger):
+            number = _as_number(int, value, text)
+            lo, hi, inc = int(node.GetMin()), int(node.GetMax()), int(node.GetInc())
+            if number is None or not lo <= number <= hi or (number - lo) % max(inc, 1):
+                raise ValueError(f"{where}: {shown} is not an integer in {lo}..{hi}"
+                                 + (f" in steps of {inc} from {lo}" if inc > 1 else "")
+                                 + _unit(node))
+            node.SetValue(number)
+        elif isinstance(node, genicam.IFloat):
+            number = _as_number(float, value, text)
+            lo, hi = float(node.GetMin()), float(node.GetMax())
+            if number is None or not lo <= number <= hi:
+                raise ValueError(f"{where}: {shown} is not a number in {lo:g}..{hi:g}"
+                                 + _unit(node))
+            node.SetValue(number)
+        elif isinstance(node, genicam.ICommand):
+            if _as_bool(value, text, f"{where}: {name} is a command: give {name}=1 to "
+                        f"execute it"):
+                node.Execute()
+        elif isinstance(node, genicam.IString):
+            node.SetValue(str(value))
+        else:
+            raise ValueError(f"{where}: {name} is a {type(node).__name__}, not a value that "
+                             f"can be set (expected an integer, float, boolean, enumeration, "
+                             f"string or command feature)")
+    except ValueError:
+        raise
+    except Exception as exc:  # genicam's own exceptions (out of range, access, ...)
+        text = str(exc).split(" : ")[0].strip() or type(exc).__name__
+        raise ValueError(f"{where}: cannot set {shown}: {text}") from None
+
+
+def _unit(node: Any) -> str:
+    try:
+        unit = str(node.GetUnit()).strip()
+    except Exception:
+        return ""
+    return f" {unit}" if unit else ""
+
+
+def _as_bool(value: Any, text: str | None, message: str) -> bool:
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if text is None and isinstance(value, int) and value in (0, 1):
+        return bool(value)
+    if text is not None and text.lower() in _TRUE + _FALSE:
+        return text.lower() in _TRUE
+    raise ValueError(message)
+
+
+def _as_number(kind: type, value: Any, text: str | None) -> Any:
+    """``value`` as int or float, or None when it is not one (a bool is not a number)."""
+    if isinstance(value, bool):
+        return None
+    if text is None:
+        if kind is int and isinstance(value, float):
+            return int(value) if value.is_integer() else None
+        return kind(value)
+    try:
+        return kind(text)
+    except ValueError:
+        return None
+
+
 # --------------------------------------------------------------------------- open_source
 _ACCEPTED = ("a .tif/.tiff stack, a folder of images, a .npy stack, an image (.png, .jpg, "
              "a .gif, ...), a video "
-             f"({'/'.join(VIDEO_SUFFIXES)}), 'sim:lissajous?frames=200&seed=0' or "
-             "'camera:PATH.cti'")
+             f"({'/'.join(VIDEO_SUFFIXES)}), 'sim:lissajous?frames=200&seed=0', "
+             "'camera:PATH.cti' or 'pylon:[SERIAL][?FEATURE=VALUE&...]'")
 
 _SIM_PARAMS = {"frames": int, "seed": int, "fps": float, "noise": "bool", "realtime": "bool"}
 _CAMERA_PARAMS = {"device": int, "frames": int, "timeout_s": float}
 
 
+def _typed_param(spec: str, key: str, value: str, kind: Any) -> Any:
+    """A query parameter's value as ``kind`` (int, float or "bool"); ValueError in words."""
+    try:
+        if kind == "bool":
+            if value.lower() not in ("1", "0", "true", "false", "yes", "no"):
+                raise ValueError(value)
+            return value.lower() in ("1", "true", "yes")
+        return kind(value)
+    except ValueError:
+        expected = {"bool": "a boolean (0/1/true/false)", int: "an integer",
+                    float: "a number"}[kind]
+        raise ValueError(f"{spec!r}: parameter {key}={value!r} is not {expected}") from None
+
+
+def _query_pairs(query: str) -> list[tuple[str, str]]:
+    return parse_qsl(query, keep_blank_values=True, strict_parsing=bool(query))
+
+
 def _parse_query(spec: str, query: str, kinds: dict[str, Any]) -> dict[str, Any]:
     out: dict[str, Any] = {}
-    for key, value in parse_qsl(query, keep_blank_values=True, strict_parsing=bool(query)):
+    for key, value in _query_pairs(query):
         if key not in kinds:
             raise ValueError(f"{spec!r}: unknown parameter {key!r}; expected some of "
                              f"{', '.join(kinds)}")
-        kind = kinds[key]
-        try:
-            if kind == "bool":
-                if value.lower() not in ("1", "0", "true", "false", "yes", "no"):
-                    raise ValueError(value)
-                out[key] = value.lower() in ("1", "true", "yes")
-            else:
-                out[key] = kind(value)
-        except ValueError:
-            expected = {"bool": "a boolean (0/1/true/false)", int: "an integer",
-                        float: "a number"}[kind]
-            raise ValueError(f"{spec!r}: parameter {key}={value!r} is not {expected}") from None
+        out[key] = _typed_param(spec, key, value, kinds[key])
     return out
 
 
@@ -645,11 +1062,16 @@ def open_source(spec: str | os.PathLike[str], setup: Any = None, **kw: Any) -> F
               :class:`SimulatedSource` of
               :func:`holopose.track.trajectory.lissajous_poses` (frames default 200);
             - ``camera:PATH.cti`` (optionally ``?device=0&frames=100&timeout_s=1``):
-              :class:`CameraSource`.
+              :class:`CameraSource`;
+            - ``pylon:[SERIAL][?FEATURE=VALUE&...]``: :class:`PylonSource`, a Basler camera
+              (the first one without a serial) with the GenICam features of the query set
+              before grabbing, e.g. ``pylon:40123456?ExposureTime=500&Gain=3&Width=768&``
+              ``Height=768&PixelFormat=Mono12``; the lower-case ``frames`` and ``timeout_s``
+              are the source's own. Values are URL-decoded (``%26`` for "&", ``+`` a space).
         setup: the set-up for ``sim:`` (default :meth:`holopose.SetUp.default`); the other
             sources take their frames as they are.
         **kw: more keyword arguments for the source's constructor (e.g. ``fps``, ``pattern``);
-            they override the query parameters of a ``sim:`` or ``camera:`` spec.
+            they override the query parameters of a ``sim:``, ``camera:`` or ``pylon:`` spec.
 
     Raises:
         ValueError: for a spec that names none of the above.
@@ -681,6 +1103,17 @@ def open_source(spec: str | os.PathLike[str], setup: Any = None, **kw: Any) -> F
             params["device_index"] = params.pop("device")
         params.update(kw)
         return CameraSource(path, **params)
+    if spec.startswith("pylon:"):
+        serial, _, query = spec[6:].partition("?")
+        params, features = {}, []
+        for key, value in _query_pairs(query):
+            if key in _PYLON_PARAMS:
+                params[key] = _typed_param(spec, key, value, _PYLON_PARAMS[key])
+            else:
+                features.append((key, value))
+        params.update(kw)
+        params.setdefault("features", features)
+        return PylonSource(serial, **params)
     p = Path(spec)
     if p.is_dir():
         return FolderSource(p, **kw)
