@@ -127,3 +127,31 @@ def test_bad_sources_and_addresses_are_refused_in_words(panel, tmp_path):
     (tmp_path / "taken.csv").write_text("x")
     widget.out.setText(str(tmp_path / "taken.csv"))
     assert widget.start() is None and "exists" in widget.status.text()
+
+
+def test_a_basler_camera_is_tracked_through_pylon(panel, setup_768, qtbot, tmp_path,
+                                                 monkeypatch):
+    """The pylon choice: an emulated Basler camera (PYLON_CAMEMU) streams a folder of
+    simulated holograms; a serial that no camera has is refused with the serials found."""
+    pytest.importorskip("pypylon", reason="pypylon is not installed (holopose[pylon])")
+    monkeypatch.setenv("PYLON_CAMEMU", "1")
+    viewer, widget = panel
+    truth = lissajous_poses(200)[:4]
+    for k, pose in enumerate(truth):
+        hp.io.write_image(tmp_path / f"f{k}.png", hp.simulate_hologram(setup_768, pose, seed=k))
+    features = (f"TestImageSelector=Off&ImageFileMode=On&ImageFilename={tmp_path}&Width=768"
+                f"&Height=768&OffsetX=0&OffsetY=0&PixelFormat=Mono8")
+    widget.set_source("pylon", serial="4711", features=features)
+    assert widget.serial.isEnabled() and widget.features.isEnabled()
+    assert widget.start() is None and "0815-0000" in widget.status.text()
+    widget.set_source("pylon", features=features)
+    widget.frames.setValue(len(truth))
+    worker = widget.start()
+    assert worker is not None, widget.status.text()
+    with qtbot.waitSignal(worker.finished, timeout=120_000):
+        pass
+    assert [r["frame"] for r in widget.records] == [0, 1, 2, 3]
+    assert all(r["decoded"] for r in widget.records)
+    assert np.abs([r["x_um"] - p.x_um for r, p in zip(widget.records, truth)]).max() < 0.02
+    widget.set_source("simulated")
+    assert not widget.serial.isEnabled()

@@ -1,7 +1,8 @@
 """The tracking panel: the tracker over a stack or a live source, in a worker thread.
 
 Sources: the chosen image layer (a stack), a simulated stream (``sim:lissajous``), a file,
-folder or video, or a GenICam camera (``camera:PATH.cti``), all through
+folder or video, a GenICam camera (``camera:PATH.cti``), or a Basler camera through pylon
+(``pylon:SERIAL?FEATURES``, :func:`pylon_spec`), all through
 :func:`holopose.track.open_source`. Each frame's pose is written to the pose file (if one is
 given) and served live (``PoseServer``, as ``holopose track --serve``) from the worker, and sent
 to the window, which draws:
@@ -26,13 +27,13 @@ from qtpy.QtWidgets import (QCheckBox, QComboBox, QFileDialog, QFormLayout, QHBo
 from holopose.napari_plugin._qt import LayerCombo, StatusLabel
 from holopose.napari_plugin._session import session_for
 
-__all__ = ["TrackWidget", "trajectory_points", "parse_serve", "SOURCES", "TRACKS_LAYER",
-           "LIVE_LAYER"]
+__all__ = ["TrackWidget", "trajectory_points", "parse_serve", "pylon_spec", "SOURCES",
+           "TRACKS_LAYER", "LIVE_LAYER"]
 
 TRACKS_LAYER = "trajectory"
 LIVE_LAYER = "live frame"
 #: The source kinds of the panel.
-SOURCES = ("layer", "simulated", "file", "camera")
+SOURCES = ("layer", "simulated", "file", "camera", "pylon")
 #: Fastest redraw of the layers and the plot while tracking, per second.
 REDRAW_HZ = 8.0
 
@@ -54,6 +55,13 @@ def parse_serve(spec: str) -> tuple[str, str, int]:
     if not host or not port.isdigit() or not 0 <= int(port) <= 65535:
         raise ValueError(f"serve takes tcp://HOST:PORT with a port in 0..65535, got {spec!r}")
     return kind, host, int(port)
+
+
+def pylon_spec(serial: str, features: str) -> str:
+    """The ``pylon:`` spec of a serial ("" for the first camera) and features written as in
+    the spec (``ExposureTime=500&Gain=3``; a leading "?" is allowed)."""
+    features = features.strip().lstrip("?")
+    return f"pylon:{serial.strip()}" + (f"?{features}" if features else "")
 
 
 def trajectory_points(records: list[dict[str, Any]], shape: tuple[int, int], pixel_um: float
@@ -116,12 +124,21 @@ class TrackWidget(QWidget):
 
         self.kind = QComboBox()
         self.kind.addItems(["layer (stack)", "simulated (sim:lissajous)",
-                            "file, folder or video", "camera (GenTL .cti)"])
+                            "file, folder or video", "camera (GenTL .cti)",
+                            "Basler camera (pylon)"])
         self.layer_combo = LayerCombo(napari_viewer)
         self.spec = QLineEdit()
         self.spec.setPlaceholderText("path, or camera:PATH.cti")
         self.browse = QPushButton("...")
         self.browse.clicked.connect(self._ask_source)
+        self.serial = QLineEdit()
+        self.serial.setPlaceholderText("serial number (empty: the first camera)")
+        self.features = QLineEdit()
+        self.features.setPlaceholderText("ExposureTime=500&Gain=3&PixelFormat=Mono12")
+        self.features.setToolTip("GenICam features set before grabbing, NAME=VALUE joined by "
+                                 "&: ExposureTime (us), Gain (dB), AcquisitionFrameRate (1/s), "
+                                 "Width, Height, OffsetX, OffsetY, PixelFormat (Mono8..Mono16)")
+        self.kind.currentIndexChanged.connect(self._enable_fields)
         self.frames = QSpinBox()
         self.frames.setRange(0, 10_000_000)
         self.frames.setValue(60)
@@ -164,6 +181,8 @@ class TrackWidget(QWidget):
         form.addRow("source", self.kind)
         form.addRow("layer", self.layer_combo)
         form.addRow("file / camera", spec_row)
+        form.addRow("pylon serial", self.serial)
+        form.addRow("pylon features", self.features)
         form.addRow("frames", self.frames)
         form.addRow("re-read code every", self.reread)
         form.addRow("pose file", out_row)
@@ -174,14 +193,19 @@ class TrackWidget(QWidget):
         layout.addLayout(buttons)
         layout.addWidget(self.status)
         layout.addStretch(1)
+        self._enable_fields()
 
     # ------------------------------------------------------------------ public
-    def set_source(self, kind: str, spec: str = "") -> None:
-        """Choose the source: one of :data:`SOURCES`, with a path or ``camera:`` spec."""
+    def set_source(self, kind: str, spec: str = "", *, serial: str = "",
+                   features: str = "") -> None:
+        """Choose the source: one of :data:`SOURCES`, with a path or ``camera:`` spec, or
+        for "pylon" a camera's serial and its features (``ExposureTime=500&Gain=3``)."""
         if kind not in SOURCES:
             raise ValueError(f"kind must be one of {SOURCES}, got {kind!r}")
         self.kind.setCurrentIndex(SOURCES.index(kind))
         self.spec.setText(spec)
+        self.serial.setText(serial)
+        self.features.setText(features)
 
     @property
     def running(self) -> bool:
@@ -267,6 +291,9 @@ class TrackWidget(QWidget):
             frames = n or 200
             return open_source(f"sim:lissajous?frames={frames}", setup=self.session.setup), \
                 frames, transform
+        if kind == "pylon":
+            return open_source(pylon_spec(self.serial.text(), self.features.text())), n, \
+                transform
         spec = self.spec.text().strip()
         if not spec:
             raise ValueError(f"give a {'camera:PATH.cti spec' if kind == 'camera' else 'path'}"
@@ -391,6 +418,11 @@ class TrackWidget(QWidget):
         if self.out.text().strip():
             text += f"; poses in {self.out.text().strip()}"
         self.status.ok(text)
+
+    def _enable_fields(self) -> None:
+        pylon = SOURCES[self.kind.currentIndex()] == "pylon"
+        for field in (self.serial, self.features):
+            field.setEnabled(pylon)
 
     def _ask_source(self) -> None:
         path, _ = QFileDialog.getOpenFileName(self, "Source: a stack, video or .cti file")
