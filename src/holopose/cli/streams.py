@@ -36,9 +36,10 @@ def track(source: str, out: str, serve: str | None, reread_every: int, max_frame
 
     SOURCE: a multi-page TIFF, a folder of images, a .npy stack (N, H, W), a video (.mp4,
     .avi, ...), sim:lissajous?frames=N&seed=S (a simulated live stream), camera:CTI_FILE
-    (GenICam through harvesters), or pylon:[SERIAL][?FEATURE=VALUE&...] (a Basler camera
-    through pypylon, e.g. "pylon:?ExposureTime=500&Gain=3&PixelFormat=Mono12"; the
-    features are set before grabbing, a frame the camera lost is an error record).
+    (GenICam through harvesters), or pylon:SERIAL?FEATURE=VALUE&... (a Basler camera
+    through pypylon; without a serial the first camera, e.g.
+    "pylon:?ExposureTime=500&Gain=3&PixelFormat=Mono12"; the features are set before
+    grabbing, a frame the camera lost is an error record).
     """
     from holopose.runtime import tune_allocator
     from holopose.track import CsvSink, JsonLinesSink, Tracker, open_source, run_tracking
