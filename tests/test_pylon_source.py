@@ -234,6 +234,20 @@ def test_features_are_set_in_order_and_typed():
         open_source("pylon:?timeout_s=soon")
 
 
+def test_a_camera_that_cannot_be_opened_is_refused_in_words(monkeypatch):
+    from pypylon import genicam, pylon
+
+    def busy(camera):
+        raise genicam.RuntimeException("The device is controlled by another application. "
+                                       ": RuntimeException thrown (test)")
+    monkeypatch.setattr(pylon.InstantCamera, "Open", busy)
+    src = open_source("pylon:0815-0001")
+    with pytest.raises(OSError, match=r"cannot open pylon camera 0815-0001 \(Emulation\): "
+                                      r"The device is controlled by another application"):
+        next(iter(src))
+    assert not src.is_open
+
+
 def test_the_serial_chooses_the_camera():
     assert PylonSource("0815-0001").serial == "0815-0001"
     assert open_source("pylon:").serial == "0815-0000"

@@ -633,6 +633,8 @@ _OTHER_RANK = 5
 _NO_BLOCK_ID = 2 ** 64 - 1
 #: GigE Vision 1 block ids are 16 bits and wrap from 65535 to 1 (0 is never used).
 _GEV1_MAX_BLOCK_ID = 0xFFFF
+#: A fall from this close to 65535 to below this is taken for a wrap, not a restart.
+_WRAP_WINDOW = 1024
 
 
 def _feature_rank(name: str) -> int:
@@ -682,10 +684,11 @@ class PylonSource(FrameSource):
       with pylon's description; a timeout yields no frame.
 
     A camera that does not match ``serial``, or no camera at all, raises ``ValueError`` when
-    the source is built. The camera is opened at the start of each iteration and its
-    features set then: an unknown feature, one that is not writable, a value out of range or
-    not among an enumeration's entries, or a pixel format that is not grey and unpacked raise
-    ``ValueError`` before the first frame, naming the feature and what it accepts. Grabbing
+    the source is built. The camera is opened at the start of each iteration (``OSError``
+    when it cannot be, e.g. another program holds it) and its features set then: an unknown
+    feature, one that is not writable, a value out of range or not among an enumeration's
+    entries, or a pixel format that is not grey and unpacked raise ``ValueError`` before the
+    first frame, naming the feature and what it accepts. Grabbing
     stops and the camera is closed when the iteration ends: at the end of the stream, on an
     error, or when the consumer stops (``break``, an exception, KeyboardInterrupt).
     """
@@ -722,7 +725,12 @@ class PylonSource(FrameSource):
         camera = pylon.InstantCamera(pylon.TlFactory.GetInstance().CreateDevice(self._device))
         self.dropped = 0
         try:
-            camera.Open()
+            try:
+                camera.Open()
+            except Exception as exc:   # genicam.RuntimeException: held by another program, ...
+                raise OSError(f"cannot open pylon camera {self.serial} ({self.model}): "
+                              f"{_pylon_error_text(exc)} (is another program, such as the "
+                              f"pylon Viewer, holding it?)") from None
             self._camera = camera
             nodes = camera.GetNodeMap()
             self._configure(nodes)
@@ -849,7 +857,7 @@ def _block_steps(last: int | None, block: int) -> int:
         return 1
     if block > last:
         return block - last
-    if last <= _GEV1_MAX_BLOCK_ID and last > _GEV1_MAX_BLOCK_ID - 1024 and block < 1024:
+    if _GEV1_MAX_BLOCK_ID - _WRAP_WINDOW < last <= _GEV1_MAX_BLOCK_ID and block < _WRAP_WINDOW:
         return block + _GEV1_MAX_BLOCK_ID - last      # 65535 -> 1 is one step
     return 1
 
@@ -973,8 +981,12 @@ def _set_feature(genicam: Any, nodes: Any, name: str, value: Any, where: str) ->
     except ValueError:
         raise
     except Exception as exc:  # genicam's own exceptions (out of range, access, ...)
-        text = str(exc).split(" : ")[0].strip() or type(exc).__name__
-        raise ValueError(f"{where}: cannot set {shown}: {text}") from None
+        raise ValueError(f"{where}: cannot set {shown}: {_pylon_error_text(exc)}") from None
+
+
+def _pylon_error_text(exc: BaseException) -> str:
+    """A genicam exception's message without its " : ... thrown in node ..." tail."""
+    return str(exc).split(" : ")[0].strip() or type(exc).__name__
 
 
 def _unit(node: Any) -> str:
