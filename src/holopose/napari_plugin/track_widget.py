@@ -132,7 +132,7 @@ class TrackWidget(QWidget):
         self.browse = QPushButton("...")
         self.browse.clicked.connect(self._ask_source)
         self.serial = QLineEdit()
-        self.serial.setPlaceholderText("serial number (empty: the first camera)")
+        self.serial.setPlaceholderText("empty: the first camera")
         self.features = QLineEdit()
         self.features.setPlaceholderText("ExposureTime=500&Gain=3&PixelFormat=Mono12")
         self.features.setToolTip("GenICam features set before grabbing, NAME=VALUE joined by "
