@@ -6,7 +6,7 @@ the frame (:class:`holopose.optics.refocus.HologramRefocus`): every property of 
 stays (dots, dust, envelope, aberrations, noise). Each copy is labelled by the frame's Talbot Z
 (:func:`holopose.estimate_z`, ``method="talbot"``: the one definition of Z that the set-up's
 dot model gives every method) plus its dz. The base model is fine-tuned on random crops of the
-copies, its batch-norm statistics re-measured on them first, then calibrated on copies at dz
+copies (batch-norm statistics measured on them), then calibrated on copies at dz
 between the training ones, and written with a model card that says what it was adapted on.
 
 Every step resumes: the labels, the two banks (chunk by chunk), the training (by epoch); a
@@ -57,7 +57,12 @@ class AdaptConfig:
         val_every: one validation copy (at a dz halfway between two training ones) per this
             many training copies.
         epochs, samples_per_epoch, batch_size, lr, lr_final, weight_decay: the fine-tuning
-            (Adam, cosine decay, log-cosh, random crops).
+            (Adam, cosine decay, log-cosh, random crops): the shipped tinygedanken-1-v2's
+            schedule.
+        freeze_batchnorm: keep the batch-norm statistics measured on the copies at the start
+            (:attr:`TrainConfig.freeze_batchnorm`) instead of training with batch statistics
+            (refreshed every epoch and at the end). Off: moving tinygedanken-1 to a new set-up,
+            the batch-statistics pilot learned faster (docs/models/tinygedanken-1.md).
         seed: every random draw.
         threads: CPU threads (0: torch's default).
         check_frames: refocused full frames at random dz on which the adapted and the base
@@ -71,9 +76,10 @@ class AdaptConfig:
     epochs: int = 300
     samples_per_epoch: int = 500
     batch_size: int = 16
-    lr: float = 3e-4
+    lr: float = 1e-3
     lr_final: float = 1e-5
     weight_decay: float = 1e-4
+    freeze_batchnorm: bool = False
     seed: int = 0
     threads: int = 0
     check_frames: int = 24
@@ -367,7 +373,8 @@ def adapt_model(frames: Sequence[Any], setup: SetUp, out: str | os.PathLike[str]
                                batch_size=config.batch_size, lr=config.lr,
                                lr_final=config.lr_final, weight_decay=config.weight_decay,
                                seed=config.seed, threads=config.threads, init=str(start_path),
-                               freeze_batchnorm=True, setup=setup.to_dict())
+                               freeze_batchnorm=config.freeze_batchnorm,
+                               setup=setup.to_dict())
     trained = out / "run" / "model.safetensors"
     if not trained.exists():
         train(train_config, progress=progress)
