@@ -373,6 +373,7 @@ def sample_records(n: int = 4) -> list[dict]:
     for k in range(n):
         if k == 2:
             out.append(blank_record(k, k * 0.04, "lost", note='no pattern, "dark" frame'))
+            out[-1].update(seq=2, frames_dropped=4)
             continue
         out.append({"frame": k, "t_s": k * 0.04, "x_um": 55000.123456 + k,
                     "y_um": np.float64(-12.5), "z_um": 3.25 * k, "alpha_rad": 0.05,
@@ -380,7 +381,9 @@ def sample_records(n: int = 4) -> list[dict]:
                     "mode": "acquire" if k == 0 else "track", "sigma_xy_um": 0.01,
                     "sigma_z_um": 0.2, "sigma_tilt_rad": 5e-6, "z_chi2_dof": 2.5,
                     "z_pairs": 8 if k == 0 else 4, "z_ambiguous": 0, "time_ms": 12.0,
-                    "note": ""})
+                    "note": "", "seq": k, "frames_dropped": 2 * k,
+                    "innovation_xy_um": math.nan if k == 0 else 0.25 * k,
+                    "innovation_z_um": -0.5, "remeasure": "start" if k == 0 else ""})
     return out
 
 
@@ -408,15 +411,15 @@ def test_pose_files_of_format_1_read_with_nan_tilts(tmp_path):
     table = read_poses(tmp_path / "old.jsonl")
     assert table["z_um"][0] == 0.0 and math.isnan(table["beta_rad"][0])
     (tmp_path / "future.csv").write_text("# holopose-poses-9\n" + ",".join(old_cols) + "\n")
-    with pytest.raises(ValueError, match="holopose-poses-9 file; expected holopose-poses-3"):
+    with pytest.raises(ValueError, match=f"holopose-poses-9 file; expected {FORMAT}"):
         read_poses(tmp_path / "future.csv")
 
 
 def test_pose_files_of_format_2_read_with_nan_z_fit_columns(tmp_path):
     """holopose-poses-2 files (tilts, no Z-fit quality) read, the Z-fit columns NaN; a -3
     file keeps them."""
-    from holopose.track.records import Z_FIT_COLUMNS
-    cols = [c for c in POSE_COLUMNS if c not in Z_FIT_COLUMNS]
+    from holopose.track.records import STREAM_COLUMNS, Z_FIT_COLUMNS
+    cols = [c for c in POSE_COLUMNS if c not in Z_FIT_COLUMNS + STREAM_COLUMNS]
     rec = sample_records(1)[0]
     _older_file(tmp_path / "v2.csv", "holopose-poses-2", cols, rec)
     table = read_poses(tmp_path / "v2.csv")
@@ -428,6 +431,36 @@ def test_pose_files_of_format_2_read_with_nan_z_fit_columns(tmp_path):
     table = read_poses(tmp_path / "v3.csv")
     assert list(table["z_pairs"]) == [8, 4] and table["z_chi2_dof"][1] == 2.5
     assert list(table["z_ambiguous"]) == [0, 0]
+
+
+def test_pose_files_of_format_3_read_with_stream_defaults(tmp_path):
+    """holopose-poses-3 files (no stream columns) read: seq is the row number, no frame
+    dropped, no innovation, no re-measurement reason; a -4 file keeps them."""
+    from holopose.track.records import STREAM_COLUMNS
+    from holopose.track.sinks import json_record
+    cols = [c for c in POSE_COLUMNS if c not in STREAM_COLUMNS]
+    recs = sample_records(3)
+    path = tmp_path / "v3.csv"
+    rows = [",".join("" if c == "note" else str(r[c]) for c in cols) for r in recs]
+    path.write_text("# holopose-poses-3\n" + ",".join(cols) + "\n" + "\n".join(rows) + "\n")
+    table = read_poses(path)
+    assert list(table) == list(POSE_COLUMNS)
+    assert list(table["seq"]) == [0, 1, 2] and list(table["frames_dropped"]) == [0, 0, 0]
+    assert table["seq"].dtype == np.int64 and list(table["remeasure"]) == ["", "", ""]
+    assert np.isnan(table["innovation_xy_um"]).all()
+    head = {"format": "holopose-poses-3", "units": {}, "columns": cols}
+    lines = [json.dumps(head)] + [json.dumps(json_record(r)) for r in recs]
+    lines = [lines[0]] + [json.dumps({c: v for c, v in json.loads(x).items() if c in cols})
+                          for x in lines[1:]]
+    (tmp_path / "v3.jsonl").write_text("\n".join(lines) + "\n")
+    table = read_poses(tmp_path / "v3.jsonl")
+    assert list(table["seq"]) == [0, 1, 2] and list(table["remeasure"]) == ["", "", ""]
+    with CsvSink(tmp_path / "v4.csv") as sink:
+        for r in recs:
+            sink.write(r)
+    table = read_poses(tmp_path / "v4.csv")
+    assert list(table["frames_dropped"]) == [0, 2, 4]
+    assert list(table["remeasure"]) == ["start", "", ""]
 
 
 def assert_same_records(table: dict, records: list[dict]) -> None:
@@ -534,7 +567,7 @@ def test_read_poses_refuses_other_files(tmp_path):
     with pytest.raises(ValueError, match=FORMAT):
         read_poses(tmp_path / "junk.csv")
     write_truth(tmp_path / "truth.csv", lissajous_poses(2))
-    with pytest.raises(ValueError, match="holopose-truth-1 file; expected holopose-poses-3"):
+    with pytest.raises(ValueError, match=f"holopose-truth-1 file; expected {FORMAT}"):
         read_poses(tmp_path / "truth.csv")
     with CsvSink(tmp_path / "p.csv") as sink:
         for r in sample_records(3):

@@ -93,6 +93,13 @@ class LobeMeasurement:
         z_margin: its chi^2 margin over the best in units of max(1, chi^2 / dof).
         z_ambiguous: the two branches are not told apart (``z_margin`` below
             :data:`holopose.pattern.talbot.AMBIGUITY_MARGIN`): ``sigma_z_um`` spans both.
+        code_single: refocused phases of the +g1/3 and +g2/3 code-period lobes minus the DC
+            lobe's, rad: theta / 3 + K3, with K3 a constant of the target (the dot contrast
+            and the 3-site structure of the reference and coding lines, a little of the code
+            content in view); calibrated against an absolute position, they give the
+            position modulo three periods (:class:`holopose.track.Tracker`'s period check).
+            NaN unless the code lobes were measured.
+        code_snr: signal-to-noise ratio of the weaker of those two lobes (0 when not measured).
         seconds: wall time of the measurement, s.
     """
 
@@ -116,6 +123,8 @@ class LobeMeasurement:
     z_runner_up_um: float = math.nan
     z_margin: float = math.inf
     z_ambiguous: bool = False
+    code_single: tuple[float, float] = (math.nan, math.nan)
+    code_snr: float = 0.0
     reason: str = ""
     seconds: float = 0.0
     details: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
@@ -367,7 +376,8 @@ class LobeMeter:
     def measure(self, hologram: Any, *, lattice: tuple[Any, Any, Any] | None = None,
                 z_prior_um: float | None = None, iterations: int | None = None,
                 code_lobes: bool | None = None,
-                z_range_um: tuple[float, float] | None = None) -> LobeMeasurement:
+                z_range_um: tuple[float, float] | None = None,
+                code_phases: bool = False) -> LobeMeasurement:
         """Measure the lobes of one frame.
 
         Args:
@@ -387,15 +397,19 @@ class LobeMeter:
                 fit_talbot_z`: runner-up, margin, ``z_ambiguous``); without them the fit
                 refines from the prior only (a tracked frame).
             z_range_um: (lo, hi), where the target may be, um: limits the branch search.
+            code_phases: also measure the +g1/3 and +g2/3 code-period lobes' phases
+                (``code_single``) without using them for Z; with a ``lattice`` guess they
+                come from the same matrix product (a tracker's period check).
         """
         t0 = time.perf_counter()
         img = as_real_image(hologram)
         return self._measure(img, t0, lattice, z_prior_um, iterations, code_lobes,
-                             z_range_um=z_range_um)
+                             z_range_um=z_range_um, code_phases=code_phases)
 
     def _measure(self, img: torch.Tensor, t0: float, lattice: tuple[Any, Any, Any] | None,
                  z_prior_um: float | None, iterations: int | None, code_lobes: bool | None,
-                 *, z_range_um: tuple[float, float] | None = None) -> LobeMeasurement:
+                 *, z_range_um: tuple[float, float] | None = None,
+                 code_phases: bool = False) -> LobeMeasurement:
         """:meth:`measure` on a frame already checked and converted (float32 (H, W))."""
         if tuple(img.shape) != self.shape:
             raise ValueError(f"the frame is {img.shape[0]} x {img.shape[1]} px, this meter "
@@ -414,9 +428,12 @@ class LobeMeter:
             steps = 1 if iterations is None else iterations
         use_code = (lattice is None) if code_lobes is None else bool(code_lobes)
         steps = max(1, int(steps))   # one product is needed for the phases anyway
+        # code_phases: the code lobes' phases are wanted (a tracker's period check) but not
+        # their Z; with a lattice guess they come from the same single product.
+        early_code = lattice is not None and code_phases and not use_code
 
         fine = np.array(((0, 0),) + FINE_ORDERS, dtype=np.float64)
-        code = np.array(CODE_ORDERS) if use_code else np.zeros((0, 2))
+        code = np.array(CODE_ORDERS) if (use_code or code_phases) else np.zeros((0, 2))
         it = 0
         while it < steps:
             it += 1
@@ -424,6 +441,9 @@ class LobeMeter:
             # A tracked frame (one step) gets everything from this one product; a search
             # evaluates the code lobes and the noise once, after it has converged.
             plain = self.noise_probes if lattice is not None and not len(code) else None
+            if early_code:
+                plain = np.concatenate([self.carrier + tilt + code[:, :1] * g1
+                                        + code[:, 1:] * g2, self.noise_probes])
             a, (mx, my, mxx, myy), a_plain = self._dft(wimg, f, plain)
             # Newton on the phase of the lobe: Im(M/A) = 2 pi delta var, var the lobe's own
             # spatial variance (window times illumination times pattern), not the window's.
@@ -496,6 +516,8 @@ class LobeMeter:
             i, j = pair(o)
             if snr[i] < MIN_SNR or snr[j] < MIN_SNR:
                 continue
+            if not use_code and (abs(o[0]) % 1 > 1e-6 or abs(o[1]) % 1 > 1e-6):
+                continue    # measured for their phases only (code_phases)
             lobe_pairs.append((i, j))
             rows.append((phase[i] + phase[j] - self.dot_pair_phase.get(tuple(np.round(o, 6)), 0.0),
                          2 * kz[0] - kz[i] - kz[j],
@@ -545,6 +567,11 @@ class LobeMeter:
                                      * round(float(wrap_rad(s - constant - h)) / math.pi)))
                       for h, s in zip(half, (s1, s2)))
         single = (s1, s2)
+        code_single, code_snr = (math.nan, math.nan), 0.0
+        if code_phases and len(code):
+            i1, i2 = index[(round(1 / 3, 6), 0.0)], index[(0.0, round(1 / 3, 6))]
+            code_single = (float(wrap_rad(psi[i1] - psi[0])), float(wrap_rad(psi[i2] - psi[0])))
+            code_snr = float(min(snr[i1], snr[i2]))
         ij = np.array(lobe_pairs)
         details.update(z_fit_rows=len(rows), pair_sum_residuals=res, talbot_fit=fit, pairs={
             "order": np.array([r[3] for r in rows]), "sum": unwrapped, "d": d, "sigma": sd,
@@ -557,6 +584,7 @@ class LobeMeter:
                                sigma_z_fit_um=fit.sigma_z_um, z_chi2_dof=fit.chi2_dof,
                                z_pairs=fit.pairs, z_runner_up_um=fit.runner_up_um,
                                z_margin=fit.margin, z_ambiguous=fit.ambiguous,
+                               code_single=code_single, code_snr=code_snr,
                                seconds=time.perf_counter() - t0, **base)
 
     def pupil_phase_at(self, obj_cpum: np.ndarray) -> np.ndarray | float:

@@ -46,8 +46,8 @@ __all__ = ["CsvSink", "JsonLinesSink", "read_poses", "write_truth", "read_truth"
 #: Format name of truth files.
 TRUTH_FORMAT = "holopose-truth-1"
 
-_INT_COLUMNS = ("frame", "decoded")
-_STR_COLUMNS = ("mode", "note")
+_INT_COLUMNS = ("frame", "decoded", "seq", "frames_dropped")
+_STR_COLUMNS = ("mode", "note", "remeasure")
 _TRUTH_UNITS = {"frame": "", "x_um": "um", "y_um": "um", "z_um": "um", "alpha_rad": "rad"}
 
 
@@ -101,7 +101,7 @@ def decode_json_record(obj: Mapping[str, Any]) -> dict[str, Any]:
                          f"{missing}")
     out = dict(obj)
     for c in OPTIONAL_COLUMNS:
-        out.setdefault(c, None)      # a holopose-poses-1 or -2 record
+        out.setdefault(c, None)      # a holopose-poses-1, -2 or -3 record
     for c in POSE_COLUMNS:
         if c in _STR_COLUMNS:
             out[c] = "" if out[c] is None else str(out[c])
@@ -299,8 +299,20 @@ def _parse_csv(p: Path, text: str, fmt: str | tuple[str, ...], columns: Sequence
     out = {c: _column_array(c, data[c]) for c in columns}
     n = len(body_rows) if not columns else len(out[columns[0]])
     for c in absent:
-        out[c] = np.full(n, np.nan)
+        out[c] = _absent_column(c, n)
     return {c: out[c] for c in order}
+
+
+def _absent_column(name: str, n: int) -> np.ndarray:
+    """A column an older pose file lacks: NaN, or for the stream columns of
+    holopose-poses-4 the row number (``seq``), 0 (``frames_dropped``) and "" (``remeasure``)."""
+    if name == "seq":
+        return np.arange(n, dtype=np.int64)
+    if name in _INT_COLUMNS:
+        return np.zeros(n, dtype=np.int64)
+    if name in _STR_COLUMNS:
+        return np.full(n, "", dtype=str) if n else np.array([], dtype=str)
+    return np.full(n, np.nan)
 
 
 def _pose_converters() -> dict[str, Any]:
@@ -327,9 +339,12 @@ def _parse_jsonl(p: Path, text: str) -> dict[str, np.ndarray]:
     data: dict[str, list[Any]] = {c: [] for c in POSE_COLUMNS}
     converters = _pose_converters()
     body = [(n, line) for n, line in enumerate(lines[1:], start=2) if line.strip()]
+    had_seq = False
     for i, (n, line) in enumerate(body):
         try:
-            rec = decode_json_record(json.loads(line))
+            obj = json.loads(line)
+            had_seq = had_seq or (isinstance(obj, dict) and "seq" in obj)
+            rec = decode_json_record(obj)
             parsed = {c: conv(rec[c]) for c, conv in converters.items()}
         except (json.JSONDecodeError, ValueError, TypeError) as exc:
             if i == len(body) - 1 and not text.endswith("\n"):
@@ -338,7 +353,10 @@ def _parse_jsonl(p: Path, text: str) -> dict[str, np.ndarray]:
             raise ValueError(f"{p}: line {n} is not a pose record ({exc})") from None
         for c in POSE_COLUMNS:
             data[c].append(parsed[c])
-    return {c: _column_array(c, data[c]) for c in POSE_COLUMNS}
+    out = {c: _column_array(c, data[c]) for c in POSE_COLUMNS}
+    if not had_seq:     # an older file: the records in order
+        out["seq"] = _absent_column("seq", len(out["frame"]))
+    return out
 
 
 def read_poses(path: str | os.PathLike[str]) -> dict[str, np.ndarray]:

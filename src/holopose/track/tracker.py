@@ -3,16 +3,23 @@
 The first frame (and any frame after a doubt) gets a full absolute measurement
 (:class:`holopose.pose.spectral.AbsoluteMeter`: Talbot-phase Z, a reduced reconstruction, the
 code). Later frames are measured from their lattice lobes alone (:class:`holopose.pattern.lobes.
-LobeMeter`), started from the pose predicted by the last two frames:
+LobeMeter`), around the pose a motion model predicts (:class:`holopose.track.motion.
+MotionModel`, a constant-acceleration Kalman filter on X, Y, Z and alpha):
 
-- Z from the Talbot phases, on the branch nearest the predicted Z (continuity);
-- X, Y from the lobes' fine phases (modulo one period), on the period nearest the prediction;
-- alpha from the lattice vectors, whose labelling (which one is pattern x) is carried along.
+- Z from the Talbot phases, on the branch nearest the predicted Z;
+- X, Y: the code-period lobes (1/3 and 2/3 of the lattice frequency) give the position modulo
+  three periods, unwrapped around the prediction; the fine phases (modulo one period) then on
+  the period nearest that;
+- alpha from the lattice vectors (predicted by the model's rotation), whose labelling (which
+  one is pattern x) is carried along.
 
-The code is read again every ``reread_every`` frames from the same lobes (no second spectral
-fit), and at once when something looks wrong: the lobes are weak, the Talbot fit is
-inconsistent, or the pose moved farther than a quarter period from its prediction. A frame
-without the pattern gives ``decoded = False`` and the next frames try to acquire it again.
+So a fast but steady motion is tracked: what is gated is the *innovation* (measured minus
+predicted), i.e. a change of speed, not the speed. A tracked position is then checked for a
+period slip by a few code bits read at the tracked site (:class:`holopose.track.periodcheck.
+PeriodCheck`); a slip is never output: the frame is measured again absolutely, and the
+record says why (``remeasure``). The code is also read in full every ``reread_every`` frames
+from the same lobes. A frame without the pattern gives ``decoded = False`` and the next frames
+try to acquire it again.
 """
 from __future__ import annotations
 
@@ -27,25 +34,30 @@ from holopose.optics._checks import as_real_image
 from holopose.optics.setup import SetUp
 from holopose.pattern.tilt import ramp_tilt
 from holopose.pose.spectral import AbsoluteMeter, AbsoluteResult
-from holopose.track.records import POSE_COLUMNS
+from holopose.track.motion import MotionModel
+from holopose.track.periodcheck import PeriodCheck
+from holopose.track.records import POSE_COLUMNS, REMEASURE_REASONS
 
 __all__ = ["Tracker", "TrackedPose"]
 
 #: Largest RMS residual of the Talbot fit over the lobe pairs before the frame is doubted, rad.
 MAX_TALBOT_RESIDUAL = 0.3
-#: Largest distance from the predicted position accepted without a code reading, in periods.
-MAX_STEP_PERIODS = 0.35
-#: Largest distance from the predicted Z accepted without a full measurement, um.
+#: Largest X/Y innovation (tracked minus predicted position) accepted, in periods. The
+#: code-period lobes measure it unambiguously within +-1.5 periods; a larger one is a change
+#: of speed (or a jump) and gets a full measurement.
+GATE_PERIODS = 1.0
+#: Largest Z innovation accepted without a full measurement, um.
 MAX_Z_STEP_UM = 10.0
-#: Fastest motion tracked from the lobes, periods per frame: the prediction extrapolates the
-#: last step, and a change of speed of half a period between two frames would put the pose on
-#: the wrong period; beyond this speed every frame gets an absolute measurement.
-MAX_SPEED_PERIODS = 0.4
-#: Fastest rotation tracked from the lobes, rad per frame (the predicted lattice must stay
-#: within one Newton step's reach, ~1e-3 cycles/px, when the rotation rate changes).
-MAX_TURN_RAD = 0.02
-#: Largest change of a lattice vector from its prediction in one frame, cycles/px.
+#: Largest change of a lattice vector from its prediction in one frame, cycles/px (the lobes'
+#: Newton step reaches about 2e-3; on the default set-up 2e-4 is 0.17 degrees of rotation
+#: rate change, or 0.3 % of scale).
 MAX_LATTICE_STEP_CPP = 2e-4
+#: Fastest rotation tracked, rad per frame: the lattice lobes are read in one product at the
+#: predicted lattice; faster rotations are measured absolutely every frame.
+MAX_TURN_RAD = 0.05
+#: Weakest code-period lobe (signal to noise) used for the three-period unwrap; weaker, the
+#: fine phases are unwrapped around the prediction directly (the gate is then half a period).
+MIN_CODE_SNR = 6.0
 
 
 @dataclass(frozen=True)
@@ -59,6 +71,14 @@ class TrackedPose:
     ``sigma_z_um`` includes the Talbot fit's misfit (and, on an acquisition whose two best
     branches were not told apart, both of them: ``z_ambiguous``); ``z_chi2_dof`` and
     ``z_pairs`` are the fit's chi^2 / dof and its lobe pairs (:mod:`holopose.pattern.talbot`).
+
+    ``seq``: the record's sequence number in its stream (0, 1, 2, ... without gaps, whatever
+    happened to the frames); ``frames_dropped``: frames the stream dropped before tracking so
+    far (a bounded frame queue, :class:`holopose.track.live.FrameQueue`; 0 without one).
+    ``innovation_xy_um``: the larger of the X and Y innovations (measured minus predicted by
+    the motion model), um, and ``innovation_z_um`` the Z one (signed), um; NaN without a
+    prediction. ``remeasure``: why this frame got a full measurement ("" when it did not; see
+    :data:`holopose.track.records.REMEASURE_REASONS`).
     """
 
     frame: int
@@ -79,6 +99,11 @@ class TrackedPose:
     z_chi2_dof: float = math.nan
     z_pairs: int = 0
     z_ambiguous: bool = False
+    seq: int = 0
+    frames_dropped: int = 0
+    innovation_xy_um: float = math.nan
+    innovation_z_um: float = math.nan
+    remeasure: str = ""
 
     def to_record(self) -> dict[str, Any]:
         """The flat record every sink writes (keys: ``POSE_COLUMNS``)."""
@@ -100,6 +125,11 @@ class _State:
     tilt: np.ndarray
 
 
+def _rotate(g: np.ndarray, angle: float) -> np.ndarray:
+    c, s = math.cos(angle), math.sin(angle)
+    return np.array([c * g[0] - s * g[1], s * g[0] + c * g[1]])
+
+
 class Tracker:
     """Follows the pattern's pose through a stream of frames of one shape.
 
@@ -114,40 +144,68 @@ class Tracker:
         crop: the reduced reconstruction used for code readings (see
             :class:`holopose.pose.spectral.AbsoluteMeter`; "auto": half the frame's rows and
             columns on the default set-up, for any frame size).
+        motion: the motion model (default :class:`holopose.track.motion.MotionModel()`).
+        gate_periods: largest X/Y innovation tracked, periods (default :data:`GATE_PERIODS`;
+            at most 1.4: the code-period lobes measure it within +-1.5).
+        period_check: check every tracked frame's period with a few code bits
+            (:class:`holopose.track.periodcheck.PeriodCheck`, about 3 ms a frame on a CPU).
+            Off, a jump of a multiple of three periods that the motion model did not expect
+            (27 um on the default set-up, in one frame) is caught only by the next code
+            re-read.
 
-    ``counts`` holds the number of frames of each mode, ``rereads_corrected`` the code readings
-    that disagreed with the tracked position (the tracked one was replaced).
+    ``counts`` holds the number of frames of each mode, ``remeasures`` the full measurements by
+    reason (:data:`holopose.track.records.REMEASURE_REASONS`), ``slips_caught`` the tracked
+    positions the period check found on a wrong period (re-measured, never output), and
+    ``rereads_corrected`` the code readings that disagreed with the tracked position (the
+    tracked one was replaced).
     """
 
     def __init__(self, setup: SetUp, *, shape: tuple[int, int] | None = None,
                  reread_every: int = 25, z_prior_um: float | None = None,
-                 crop: int | tuple[int, int] | str = "auto"):
+                 crop: int | tuple[int, int] | str = "auto",
+                 motion: MotionModel | None = None, gate_periods: float = GATE_PERIODS,
+                 period_check: bool = True):
         if not isinstance(setup, SetUp):
             raise TypeError(f"setup must be a holopose.SetUp, got {type(setup).__name__}")
         if not isinstance(reread_every, int) or reread_every < 0:
             raise ValueError(f"reread_every must be an integer >= 0, got {reread_every!r}")
+        if not (isinstance(gate_periods, (int, float)) and 0 < gate_periods <= 1.4):
+            raise ValueError(f"gate_periods must be in (0, 1.4], got {gate_periods!r}")
+        if motion is not None and not isinstance(motion, MotionModel):
+            raise TypeError(f"motion must be a holopose.track.motion.MotionModel, got "
+                            f"{type(motion).__name__}")
         self.setup = setup
         self.reread_every = reread_every
         self.z_prior_um = z_prior_um
         self.crop = crop
+        self.gate_periods = float(gate_periods)
+        self.use_period_check = bool(period_check)
         self.shape: tuple[int, int] | None = tuple(shape) if shape is not None else None
         self.meter: AbsoluteMeter | None = None
+        self.period_check: PeriodCheck | None = None
+        self.motion = motion if motion is not None else MotionModel()
         self.counts: dict[str, int] = {"acquire": 0, "track": 0, "reread": 0, "lost": 0,
                                        "error": 0}
+        self.remeasures: dict[str, int] = {k: 0 for k in REMEASURE_REASONS}
         self.rereads_corrected = 0
+        self.slips_caught = 0
+        self._seq = 0
         self.reset()
 
     def note_error(self) -> None:
         """Count a frame that could not be measured (unreadable, or refused by :meth:`update`);
         the stream's history is kept, so the next good frame is tracked from the last pose."""
         self.counts["error"] += 1
+        self._seq += 1
 
     def reset(self) -> None:
         """Forget the stream's history: the next frame is measured absolutely."""
-        self._history: list[_State] = []
+        self._last: _State | None = None
         self._since_read = 0
         self._frame = -1
         self._offsets = (0.0, 0.0)
+        self._code_offsets = (math.nan, math.nan)
+        self.motion.reset()
 
     # ------------------------------------------------------------------ helpers
     def _meter(self, shape: tuple[int, int]) -> AbsoluteMeter:
@@ -158,51 +216,76 @@ class Tracker:
                              f"{self.shape[0]} x {self.shape[1]} px frames")
         if self.meter is None:
             self.meter = AbsoluteMeter(self.setup, self.shape, crop=self.crop)
+            if self.use_period_check:
+                self.period_check = PeriodCheck(self.setup, self.shape)
         return self.meter
 
-    def _predict(self, frame: int) -> _State:
-        last = self._history[-1]
-        if len(self._history) < 2:
-            return last
-        prev = self._history[-2]
-        gap = last.frame - prev.frame
-        ahead = frame - last.frame
-        if gap <= 0 or ahead <= 0 or gap > 3:
-            return last
-        k = ahead / gap
-        return _State(frame, last.x + k * (last.x - prev.x), last.y + k * (last.y - prev.y),
-                      last.z + k * (last.z - prev.z),
-                      last.alpha + k * math.remainder(last.alpha - prev.alpha, 2 * math.pi),
-                      last.gx + k * (last.gx - prev.gx), last.gy + k * (last.gy - prev.gy),
-                      last.tilt + k * (last.tilt - prev.tilt))
+    def _lose(self) -> None:
+        self._last = None
+        self.motion.reset()
 
     def _record(self, frame: int, t_s: float, state: _State | None, mode: str, t0: float,
                 sigma_xy: float = math.nan, sigma_z: float = math.nan, note: str = "",
                 z_um: float = math.nan,
                 sigma_tilt_cpp: tuple[float, float] = (math.nan, math.nan),
-                lobes: Any = None) -> TrackedPose:
+                lobes: Any = None, innovation: tuple[float, float] = (math.nan, math.nan),
+                remeasure: str = "") -> TrackedPose:
         self.counts[mode] += 1
+        if remeasure:
+            self.remeasures[remeasure] = self.remeasures.get(remeasure, 0) + 1
+        seq = self._seq
+        self._seq += 1
         ms = (time.perf_counter() - t0) * 1e3
         fit = ({"z_chi2_dof": lobes.z_chi2_dof, "z_pairs": lobes.z_pairs,
                 "z_ambiguous": lobes.z_ambiguous} if lobes is not None and lobes.found else {})
+        extra = dict(seq=seq, innovation_xy_um=float(innovation[0]),
+                     innovation_z_um=float(innovation[1]), remeasure=remeasure)
         if state is None:
             return TrackedPose(frame, t_s, math.nan, math.nan, z_um, math.nan, False, mode,
-                               math.nan, sigma_z, ms, note, **fit)
+                               math.nan, sigma_z, ms, note, **fit, **extra)
         s = self.setup
         tilt = ramp_tilt(state.tilt, sigma_tilt_cpp, wavelength_um=s.wavelength_um,
                          pixel_um=s.pixel_um, reflection=s.reflection)
-        return TrackedPose(frame, t_s, state.x, state.y, state.z, state.alpha, True, mode,
+        return TrackedPose(frame, t_s, state.x, state.y, state.z,
+                           math.remainder(state.alpha, 2 * math.pi), True, mode,
                            sigma_xy, sigma_z, ms, note, tilt["beta_rad"], tilt["gamma_rad"],
-                           max(tilt["sigma_beta_rad"], tilt["sigma_gamma_rad"]), **fit)
+                           max(tilt["sigma_beta_rad"], tilt["sigma_gamma_rad"]), **fit,
+                           **extra)
 
-    def _accept_absolute(self, frame: int, res: AbsoluteResult) -> _State:
+    def _calibrate_code(self, state: _State, code_single: tuple[float, float]) -> None:
+        """The code-period lobes' constants (rad) that map their phases to the position
+        modulo three periods, from a position known to be right."""
+        p3 = 3 * self.setup.pattern.period_um
+        self._code_offsets = tuple(
+            math.remainder(c - 2 * math.pi * (pos % p3) / p3, 2 * math.pi)
+            if math.isfinite(c) else math.nan
+            for c, pos in zip(code_single, (state.x, state.y)))
+
+    def _accept(self, state: _State, sigmas: tuple[float, float, float, float],
+                restart: bool) -> None:
+        """A pose taken as right: the motion model learns it."""
+        if restart:
+            self.motion.reset()
+        meas = (state.x, state.y, state.z, state.alpha)
+        if self.motion.started and self.motion.frame is not None:
+            # alpha continuous for the filter (the lattice labelling is carried along)
+            pred = self.motion.predict(max(state.frame, self.motion.frame)).mean[3]
+            meas = (state.x, state.y, state.z,
+                    pred + math.remainder(state.alpha - pred, 2 * math.pi))
+        self.motion.update(state.frame, meas, sigmas)
+        self._last = state
+
+    def _accept_absolute(self, frame: int, res: AbsoluteResult, restart: bool) -> _State:
         gx, gy, tilt = res.axes
         state = _State(frame, res.x_um, res.y_um, res.z_um, res.alpha_rad, gx, gy, tilt)
-        # An absolute pose continues the history (the velocity survives a re-acquisition).
-        self._history = (self._history + [state])[-2:]
+        pp = res.pattern
+        sxy = max(pp.sigma_um) if pp is not None else 1e-3
+        lm = res.lobes
+        self._accept(state, (sxy, sxy, lm.sigma_z_fit_um, 1e-4), restart)
         self._since_read = 0
         # 0 or pi (dark dots): snapped, so that the phase noise of one frame is not carried.
         self._offsets = tuple(math.pi * round(o / math.pi) for o in res.phase_offsets)
+        self._code_offsets = (math.nan, math.nan)   # set by the next tracked frame's lobes
         return state
 
     # ------------------------------------------------------------------ update
@@ -212,7 +295,8 @@ class Tracker:
 
         Args:
             frame: the camera frame.
-            index: its frame number (default: one more than the last).
+            index: its frame number (default: one more than the last); the motion model
+                predicts across a gap in the numbers (a dropped frame) with its real length.
             t_s: its timestamp, s (default: NaN).
 
         Raises:
@@ -228,49 +312,76 @@ class Tracker:
         p = self.setup.pattern.period_um
         sample = img[::8, ::8]    # a blank frame is blank everywhere; 1/64 of it says so
         if float(sample.max()) == float(sample.min()):
-            self._history = []
+            self._lose()
             return self._record(index, t_s, None, "lost", t0, note="blank frame (constant)")
 
-        if not self._history:
-            return self._acquire(img, index, t_s, t0, self.z_prior_um, note="")
-        if len(self._history) < 2:
-            # No velocity yet: a fast target could sit a period away from the last pose, where
-            # the fine phases cannot tell. A second absolute measurement gives the velocity.
-            return self._acquire(img, index, t_s, t0, self._history[-1].z, note="")
-
-        pred = self._predict(index)
-        last, prev = self._history[-1], self._history[-2]
-        gap = max(1, last.frame - prev.frame)
-        speed = max(abs(last.x - prev.x), abs(last.y - prev.y)) / gap / p
-        turn = abs(math.remainder(last.alpha - prev.alpha, 2 * math.pi)) / gap
-        if speed > MAX_SPEED_PERIODS or turn > MAX_TURN_RAD:
-            return self._acquire(img, index, t_s, t0, pred.z, note="")
-        lm = meter.lobes._measure(img, time.perf_counter(), (pred.gx, pred.gy, pred.tilt),
-                                  pred.z, None, None)
+        last = self._last
+        if last is None:
+            return self._acquire(img, index, t_s, t0, self.z_prior_um, note="",
+                                 remeasure="start")
+        ahead = index - last.frame
+        if not (0 < ahead <= self.motion.max_gap) or not self.motion.started:
+            return self._acquire(img, index, t_s, t0, last.z, note="", remeasure="gap",
+                                 restart=True)
+        if self.motion.updates >= 2:
+            pr = self.motion.predict(index)
+            px, py, pz, pa = (float(v) for v in pr.mean)
+            turn = abs(float(pr.velocity[3]))
+        else:
+            # One pose and no velocity yet: predicted to stay; the code-period lobes measure
+            # the step within +-1.5 periods, the gate and the period check do the rest.
+            px, py, pz, pa = last.x, last.y, last.z, last.alpha
+            turn = 0.0
+        if turn > MAX_TURN_RAD:
+            return self._acquire(img, index, t_s, t0, pz, note="", remeasure="turn")
+        dalpha = pa - last.alpha
+        gx_p, gy_p = _rotate(last.gx, dalpha), _rotate(last.gy, dalpha)
+        lm = meter.lobes._measure(img, time.perf_counter(), (gx_p, gy_p, last.tilt), pz,
+                                  None, None, code_phases=True)
         if not lm.found:
-            self._history = []
+            self._lose()
             return self._record(index, t_s, None, "lost", t0, note=lm.reason)
-        doubt = ""
-        if lm.residual_rad > MAX_TALBOT_RESIDUAL:
-            doubt = f"Talbot fit residual {lm.residual_rad:.2f} rad"
-        elif abs(lm.z_um - pred.z) > MAX_Z_STEP_UM:
-            doubt = f"Z moved {lm.z_um - pred.z:+.1f} um from its prediction"
         two_pi = 2 * math.pi
+        p3 = 3 * p
+        use_code = (lm.code_snr >= MIN_CODE_SNR
+                    and all(math.isfinite(c) for c in self._code_offsets))
+        gate = self.gate_periods if use_code else min(self.gate_periods, 0.45)
         xs = []
-        for theta, offset, predicted in zip(lm.theta, self._offsets, (pred.x, pred.y)):
-            theta = theta + offset
-            turns = round((predicted * two_pi / p - theta) / two_pi)
-            xs.append(p * (theta / two_pi + turns))
+        for theta, offset, c3, k3, predicted in zip(lm.theta, self._offsets, lm.code_single,
+                                                    self._code_offsets, (px, py)):
+            centre = predicted
+            if use_code:
+                coarse = p3 * (math.remainder(c3 - k3, two_pi) / two_pi)     # mod 3 periods
+                centre = coarse + p3 * round((predicted - coarse) / p3)
+            fine = p * ((theta + offset) / two_pi)
+            xs.append(fine + p * round((centre - fine) / p))
         x, y = xs
-        step = max(abs(x - pred.x), abs(y - pred.y)) / p
-        if not doubt and step > MAX_STEP_PERIODS:
-            doubt = f"moved {step:.2f} periods from its prediction"
+        nu_xy = max(abs(x - px), abs(y - py))
+        nu_z = lm.z_um - pz
+        innovation = (nu_xy, nu_z)
+        doubt, why = "", ""
+        if lm.residual_rad > MAX_TALBOT_RESIDUAL:
+            doubt, why = f"Talbot fit residual {lm.residual_rad:.2f} rad", "talbot"
+        elif abs(nu_z) > MAX_Z_STEP_UM:
+            doubt, why = f"Z moved {nu_z:+.1f} um from its prediction", "z"
+        elif nu_xy > gate * p:
+            doubt, why = (f"moved {nu_xy / p:.2f} periods from its prediction (gate "
+                          f"{gate:.2f})"), "innovation"
         g1, g2 = (np.asarray(g, dtype=np.float64) for g in lm.g)
-        moved = max(float(np.hypot(*(g1 - pred.gx))), float(np.hypot(*(g2 - pred.gy))))
+        moved = max(float(np.hypot(*(g1 - gx_p))), float(np.hypot(*(g2 - gy_p))))
         if not doubt and moved > MAX_LATTICE_STEP_CPP:
-            doubt = f"the lattice changed by {moved:.1e} cycles/px in one frame"
+            doubt, why = f"the lattice changed by {moved:.1e} cycles/px in one frame", "lattice"
+        if not doubt and self.period_check is not None:
+            verdict = self.period_check.check(img, x_um=x, y_um=y, z_um=lm.z_um, g=(g1, g2),
+                                              tilt_cpp=np.asarray(lm.tilt_cpp))
+            if not verdict.ok:
+                doubt = verdict.reason
+                why = "slip" if verdict.shift != (0, 0) else "period"
+                if verdict.shift != (0, 0):
+                    self.slips_caught += 1
         if doubt:
-            return self._acquire(img, index, t_s, t0, pred.z, note=f"re-acquired: {doubt}")
+            return self._acquire(img, index, t_s, t0, pz, note=f"re-acquired: {doubt}",
+                                 remeasure=why, innovation=innovation)
 
         ax = math.atan2(g1[1], g1[0])
         ay = math.atan2(-g2[0], g2[1])
@@ -278,7 +389,7 @@ class Tracker:
         state = _State(index, x, y, lm.z_um, alpha, g1, g2, np.asarray(lm.tilt_cpp))
         sigma_xy = p * max(lm.sigma_theta) / two_pi
         self._since_read += 1
-        mode, note = "track", ""
+        mode, note, remeasure = "track", "", ""
         if self.reread_every and self._since_read >= self.reread_every:
             res = meter.measure(img, lobes=lm)
             if res.decoded:
@@ -286,8 +397,8 @@ class Tracker:
                 if max(abs(dx), abs(dy)) > p / 4:
                     self.rereads_corrected += 1
                     note = f"code re-read moved the pose by ({dx:+.3f}, {dy:+.3f}) um"
-                    state = self._accept_absolute(index, res)
-                    mode = "acquire"
+                    state = self._accept_absolute(index, res, restart=True)
+                    mode, remeasure = "acquire", "reread"
                 else:
                     mode = "reread"
                 self._since_read = 0
@@ -296,12 +407,17 @@ class Tracker:
                 self._since_read = max(0, self.reread_every - 5)
                 note = f"code re-read failed: {res.reason}"
         if mode != "acquire":
-            self._history = (self._history + [state])[-2:]
+            sig_a = max(float(np.mean(lm.sigma_theta)) / 2 / math.pi, 1e-6)
+            self._accept(state, (sigma_xy, sigma_xy, lm.sigma_z_fit_um, sig_a), False)
+        if mode != "acquire" and lm.code_snr >= MIN_CODE_SNR:
+            self._calibrate_code(state, lm.code_single)   # follows the code content in view
         return self._record(index, t_s, state, mode, t0, sigma_xy, lm.sigma_z_um, note,
-                            sigma_tilt_cpp=lm.sigma_tilt_cpp, lobes=lm)
+                            sigma_tilt_cpp=lm.sigma_tilt_cpp, lobes=lm, innovation=innovation,
+                            remeasure=remeasure)
 
     def _acquire(self, img: Any, index: int, t_s: float, t0: float, z_prior: float | None,
-                 note: str) -> TrackedPose:
+                 note: str, remeasure: str, restart: bool | None = None,
+                 innovation: tuple[float, float] = (math.nan, math.nan)) -> TrackedPose:
         meter = self.meter
         # Inside the Talbot span the code-period lobes give Z absolutely: a predicted Z is
         # used only near or beyond its edge (a wrong prediction must not pick a wrong branch),
@@ -313,14 +429,31 @@ class Tracker:
         if not res.decoded and z_prior is not None and res.lobes.found:
             res = meter.measure(img)
         if not res.decoded:
-            self._history = []
+            self._lose()
             lost_note = res.reason if not note else f"{note}; {res.reason}"
             return self._record(index, t_s, None, "lost", t0, sigma_z=res.sigma_z_um,
-                                note=lost_note, z_um=res.z_um, lobes=res.lobes)
-        state = self._accept_absolute(index, res)
+                                note=lost_note, z_um=res.z_um, lobes=res.lobes,
+                                innovation=innovation, remeasure=remeasure)
+        if restart is None:
+            # The velocity survives a re-measurement that agrees with the motion model; one
+            # that does not (a jump, a change of speed) starts the model again from here,
+            # unless the model holds one pose only (this one then gives the velocity).
+            restart = False
+            if self.motion.updates >= 2 and index > self.motion.frame:
+                pr = self.motion.predict(index)
+                off = max(abs(res.x_um - pr.mean[0]), abs(res.y_um - pr.mean[1]))
+                restart = off > self.gate_periods * self.setup.pattern.period_um
+        state = self._accept_absolute(index, res, restart)
+        # The code-period lobes' constants along pattern x and y, for the next tracked frame's
+        # three-period unwrap: one more product of the lobes, at the decoded lattice.
+        lm = meter.lobes._measure(img, time.perf_counter(), (state.gx, state.gy, state.tilt),
+                                  state.z, None, None, code_phases=True)
+        if lm.found and lm.code_snr >= MIN_CODE_SNR:
+            self._calibrate_code(state, lm.code_single)
         pp = res.pattern
         sigma_xy = max(pp.sigma_um) if pp is not None else math.nan
         if res.lobes.ambiguity:
             note = "; ".join(filter(None, (note, res.lobes.ambiguity)))
         return self._record(index, t_s, state, "acquire", t0, sigma_xy, res.sigma_z_um, note,
-                            sigma_tilt_cpp=res.lobes.sigma_tilt_cpp, lobes=res.lobes)
+                            sigma_tilt_cpp=res.lobes.sigma_tilt_cpp, lobes=res.lobes,
+                            innovation=innovation, remeasure=remeasure)

@@ -1,0 +1,166 @@
+"""`PeriodCheck`: is a tracked position on the right period? A few code bits at the predicted site.
+
+The lattice lobes give the position modulo one period, the code-period lobes modulo three
+(:class:`holopose.pattern.lobes.LobeMeasurement` ``code_single``). Which period of three it
+is, only the code says. This check reads it cheaply: a central patch of the raw frame
+(default half the frame's shorter side, at most 384 px) is demodulated and refocused on its
+own (one small FFT, :class:`holopose.optics.offaxis.FocusedSideband`), each site's dot contrast is sampled at
+the lattice positions that the tracked pose puts there (the decoder's thumbnails,
+:mod:`holopose.pattern.reading`), and the map of contrasts is correlated with the dot layout
+(:func:`holopose.pattern.code.dot_present`, reference lines, full lines and code bits) at the
+tracked site and at every site up to ``reach`` periods away on each axis. The tracked site
+must correlate best, by a margin: a position one, two or three periods off (a period slip)
+puts other code bits and other line roles there and loses.
+
+On the default set-up a 384 x 384 px patch holds 26 x 26 sites, about 8 code bits on each axis.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from holopose.optics.offaxis import FocusedSideband
+from holopose.optics.setup import SetUp
+from holopose.pattern.code import dot_present
+from holopose.pattern.lattice import Lattice
+from holopose.pattern.reading import _thumbnails
+
+__all__ = ["PeriodCheck", "PeriodVerdict", "MIN_CORRELATION", "MIN_MARGIN"]
+
+#: Smallest correlation of the site contrasts with the layout at the tracked site.
+MIN_CORRELATION = 0.5
+#: Smallest margin of that correlation over the best other site.
+MIN_MARGIN = 0.08
+
+
+@dataclass(frozen=True)
+class PeriodVerdict:
+    """What the code bits say about a tracked position.
+
+    Attributes:
+        ok: the tracked site is the best by ``MIN_MARGIN`` with at least ``MIN_CORRELATION``.
+        shift: (di, dj), the best site relative to the tracked one, periods (0, 0) when ok.
+        correlation: the correlation at the tracked site (-1..1).
+        margin: its lead over the best other site.
+        sites: number of sites compared.
+        reason: why not ok ("" when ok).
+    """
+
+    ok: bool
+    shift: tuple[int, int]
+    correlation: float
+    margin: float
+    sites: int
+    reason: str = ""
+
+
+class PeriodCheck:
+    """Checks the period of tracked positions on frames of one shape (precomputed patch grid).
+
+    Args:
+        setup: the set-up.
+        shape: (H, W) of the frames; default the set-up's.
+        patch_px: side of the central patch, px (default half the frame's shorter side, at
+            most 384 px: about 26 x 26 sites on the default set-up).
+        reach: site offsets tried on each axis, -reach..reach periods.
+        origin_px: (row, col) of the frames' top-left pixel in the set-up's full frame.
+    """
+
+    def __init__(self, setup: SetUp, shape: tuple[int, int] | None = None, *,
+                 patch_px: int | None = None, reach: int = 3,
+                 origin_px: tuple[int, int] | None = None):
+        h, w = (int(n) for n in (tuple(shape) if shape is not None else setup.shape))
+        n = min(384, min(h, w) // 2) if patch_px is None else int(patch_px)
+        n -= n % 2
+        period_px = setup.pattern.period_um / setup.pixel_um
+        if n < 12 * period_px or n > min(h, w):
+            raise ValueError(f"patch_px must hold at least 12 periods ({12 * period_px:.0f} px) "
+                             f"and fit in the {h} x {w} frame, got {n}")
+        self.setup, self.shape, self.n, self.reach = setup, (h, w), n, int(reach)
+        full_h, full_w = setup.shape
+        o_r, o_c = origin_px if origin_px is not None else ((full_h - h) // 2,
+                                                             (full_w - w) // 2)
+        self.r0, self.c0 = h // 2 - n // 2, w // 2 - n // 2
+        self.focus = FocusedSideband(setup, (n, n), crop="auto",
+                                     origin_px=(o_r + self.r0, o_c + self.c0))
+        self.scale = n / self.focus.out_shape[1]
+
+    def check(self, img: torch.Tensor, *, x_um: float, y_um: float, z_um: float,
+              g: tuple[np.ndarray, np.ndarray], tilt_cpp: np.ndarray) -> PeriodVerdict:
+        """Check a tracked pose on its frame.
+
+        Args:
+            img: the frame, float32 (H, W), checked.
+            x_um, y_um: the tracked pattern position of the centre pixel, um.
+            z_um: its refocus distance, um.
+            g: the lattice vectors along pattern +x and +y, cycles/px of the frame.
+            tilt_cpp: the object wave's offset from the carrier, cycles/px of the frame.
+        """
+        n = self.n
+        patch = img[self.r0:self.r0 + n, self.c0:self.c0 + n]
+        field = self.focus.field(None, z_um, tilt_cpp=tuple(float(t) for t in tilt_cpp),
+                                 block=self.focus._spectrum(patch.contiguous()))
+        image = _contrast(field.values)
+        p = self.setup.pattern.period_um
+        ic, jc = round(x_um / p), round(y_um / p)
+        phases = (2 * math.pi * (x_um / p - ic), 2 * math.pi * (y_um / p - jc))
+        gs = tuple(tuple(float(c) * self.scale for c in v) for v in g)
+        lat = Lattice(True, gs, phases, dot_phase=True)
+        (t, m_min, n_min), = _thumbnails(image, lat, [phases], [1])
+        ok = np.isfinite(t)
+        count = int(ok.sum())
+        values = t[ok]
+        if count < 50 or float(values.std()) == 0.0:
+            return PeriodVerdict(False, (0, 0), math.nan, math.nan, count,
+                                 f"period check: only {count} sites in the patch")
+        v = np.where(ok, (t - values.mean()) / values.std(), 0.0)
+        r = self.reach
+        rows, cols = t.shape
+        # The layout over the thumbnail's sites extended by the reach, then every shift as a
+        # window of it: (2r + 1, 2r + 1, rows, cols), shift (dj, di) at [dj + r, di + r].
+        i = ic + m_min + np.arange(-r, cols + r)
+        j = jc + n_min + np.arange(-r, rows + r)
+        layout = dot_present(i[None, :], j[:, None], self.setup.pattern.code_bits)
+        e = np.lib.stride_tricks.sliding_window_view(layout.astype(np.float64),
+                                                     (rows, cols))
+        okf = ok.astype(np.float64)
+        mean_e = np.einsum("abrc,rc->ab", e, okf) / count
+        var_e = np.einsum("abrc,rc->ab", e, okf) / count - mean_e ** 2   # e is 0/1
+        cov = np.einsum("abrc,rc->ab", e, v) / count
+        c = np.where(var_e > 0, cov / np.sqrt(np.clip(var_e, 1e-12, None)), 0.0)
+        corr = {(di, dj): float(c[dj + r, di + r]) for di in range(-r, r + 1)
+                for dj in range(-r, r + 1)}
+        # The contrast image's sign is arbitrary (dark or bright dots): the strongest
+        # correlation, of either sign, sets it.
+        sign = math.copysign(1.0, corr[max(corr, key=lambda k: abs(corr[k]))])
+        score = {k: sign * c for k, c in corr.items()}
+        best = max(score, key=score.get)
+        here = score[(0, 0)]
+        other = max(c for k, c in score.items() if k != (0, 0))
+        margin = here - other
+        if best != (0, 0):
+            return PeriodVerdict(False, best, here, margin, count,
+                                 f"period slip: the code bits fit {best[0]:+d}, {best[1]:+d} "
+                                 f"periods away better ({score[best]:.2f} against {here:.2f})")
+        if here < MIN_CORRELATION or margin < MIN_MARGIN:
+            return PeriodVerdict(False, best, here, margin, int(values.size),
+                                 f"period check unsure: correlation {here:.2f}, margin "
+                                 f"{margin:.2f} (need {MIN_CORRELATION}, {MIN_MARGIN})")
+        return PeriodVerdict(True, (0, 0), here, margin, count)
+
+
+def _contrast(values: torch.Tensor) -> torch.Tensor:
+    """The dots' contrast in a small in-focus field, float32 (H, W), zero mean, sign arbitrary:
+    the field over its mean, projected on the principal direction of its complex deviation (a
+    patch is small enough for one mean; :func:`holopose.pattern.contrast.contrast_image` does
+    the same with a local mean for whole frames)."""
+    d = values / values.mean() - 1
+    re, im = d.real.double(), d.imag.double()
+    cov = torch.stack([torch.stack([(re * re).mean(), (re * im).mean()]),
+                       torch.stack([(re * im).mean(), (im * im).mean()])])
+    _, vecs = torch.linalg.eigh(cov)
+    u = vecs[:, -1]
+    return (re * u[0] + im * u[1]).float()
