@@ -111,3 +111,49 @@ def bench_pipeline_cmd(frames: int, repeats: int, threads: int | None, reread_ev
                         f"{rec['absolute_fps']:.0f} frames/s\naccuracy over the {rec['frames']} "
                         f"frames: {rec['decoded']} decoded, max |X|,|Y| error "
                         f"{rec['max_xy_error_nm']:.1f} nm, Z MAE {rec['z_mae_um']:.3f} um")
+
+
+@bench.command("track-stress")
+@click.option("--frames", type=int, default=None,
+              help="About this many frames in all (default: the full run, 10,560).")
+@click.option("--seed", type=int, default=0, show_default=True)
+@_json_opt
+@_friendly
+def bench_track_stress_cmd(frames: int | None, seed: int, as_json: bool) -> None:
+    """The tracker's motion limits: speeds, accelerations, stops, jumps, rotation (768 x 768)."""
+    from holopose.track.stress import run_track_stress, stress_table
+    rec = run_track_stress(frames=frames, seed=seed, progress=not as_json)
+    _emit(as_json, rec, stress_table(rec) + f"\n{rec['frames']} frames in "
+                        f"{rec['seconds']:.0f} s")
+
+
+@bench.command("latency")
+@click.option("--fps", type=float, default=100.0, show_default=True)
+@click.option("--frames", type=int, default=1000, show_default=True)
+@click.option("--queue-size", type=int, default=2, show_default=True,
+              help="Frames held between the source and the tracker (the oldest is dropped).")
+@click.option("--unique-frames", type=int, default=400, show_default=True,
+              help="Frames simulated beforehand (one period of the motion), delivered "
+                   "cyclically.")
+@click.option("--reread-every", type=int, default=0, show_default=True)
+@click.option("--threads", type=int, default=None, help="torch threads (default: torch's).")
+@_json_opt
+@_friendly
+def bench_latency_cmd(fps: float, frames: int, queue_size: int, unique_frames: int,
+                      reread_every: int, threads: int | None, as_json: bool) -> None:
+    """Frame arrival to pose received by a client of the TCP stream (1024 x 1024, paced)."""
+    from holopose.track.live import latency_benchmark
+    if threads is not None:
+        import torch
+        torch.set_num_threads(threads)
+    rec = latency_benchmark(fps=fps, frames=frames, queue_size=queue_size,
+                            unique_frames=unique_frames, reread_every=reread_every,
+                            progress=not as_json)
+    _emit(as_json, rec, f"{rec['frames']} frames at {rec['fps']:g} frames/s "
+                        f"({rec['shape'][0]} x {rec['shape'][1]}, {rec['torch_threads']} "
+                        f"threads): once tracking p50 {rec['p50_ms']:.1f} ms, p99 "
+                        f"{rec['p99_ms']:.1f} ms, max {rec['max_ms']:.1f} ms; all frames p99 "
+                        f"{rec['all_p99_ms']:.1f} ms, max {rec['all_max_ms']:.1f} ms; dropped "
+                        f"{rec['dropped']} ({rec['dropped_once_tracking']} once tracking), "
+                        f"records lost {rec['records_lost']}; tracker p50 "
+                        f"{rec['tracker_ms']['p50']:.1f} ms; modes {rec['counts']}")

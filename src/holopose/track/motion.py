@@ -1,8 +1,18 @@
-"""`MotionModel`: a constant-acceleration Kalman filter on (X, Y, Z, alpha) for the tracker.
+"""`MotionModel`: a Kalman filter on (X, Y, Z, alpha) for the tracker, constant velocity (the
+default) or constant acceleration.
 
-Each axis has the state (position, velocity, acceleration) per frame, driven by white jerk
-(the process noise), and is observed directly (position only) with the measurement's own
-1-sigma. The axes are independent (a hexapod's axes are, to first order). Time is counted in
+Each axis has the state (position, velocity) per frame, driven by white acceleration (the
+process noise), or with ``order=2`` (position, velocity, acceleration) driven by white jerk,
+and is observed directly (position only) with the measurement's own 1-sigma.
+
+Which one: the tracker's measurements are precise (nm), so either filter follows them almost
+exactly and predicts by extrapolation, two points (constant velocity) or three (constant
+acceleration). Under a steady acceleration a the first lags by a a frame, the second not at
+all; but a stop, a reversal's onset or a trapezoid's corner (a jump of the acceleration) puts
+the second off by about the speed change on two frames running, 1.5 times it on the second.
+The stress benchmark (``benchmarks/track_stress.py``) tracks more frames with the constant
+velocity model at hexapod-like accelerations (up to 0.3 periods a frame^2, well inside the
+one-period gate), so it is the default. The axes are independent (a hexapod's axes are, to first order). Time is counted in
 frames (the frame index), so velocities are per frame and accelerations per frame^2; a gap of
 several frames (a dropped or lost frame) is predicted across with its real length.
 
@@ -29,7 +39,7 @@ class Prediction:
     """A predicted pose and its 1-sigma (units of :data:`AXES`: um, um, um, rad).
 
     ``velocity`` and ``acceleration`` are the filter's estimates at the predicted frame, per
-    frame and per frame^2; ``ahead`` is the number of frames predicted across.
+    frame and per frame^2 (acceleration zero for the constant-velocity model); ``ahead`` is the number of frames predicted across.
     """
 
     frame: int
@@ -41,34 +51,44 @@ class Prediction:
 
 
 class MotionModel:
-    """Constant-acceleration Kalman filter on (X, Y, Z, alpha), frames as the time unit.
+    """Kalman filter on (X, Y, Z, alpha), frames as the time unit.
 
     Args:
-        jerk_sigma: the process noise, 1-sigma of the jerk (change of acceleration per frame)
-            on each axis: um/frame^3 for X, Y, Z, rad/frame^3 for alpha. Larger follows changes
-            of speed sooner; smaller averages the measurement noise more.
+        order: 1, constant velocity (the default), or 2, constant acceleration.
+        process_sigma: the process noise on each axis: 1-sigma of the white acceleration
+            (order 1: um/frame^2 for X, Y, Z, rad/frame^2 for alpha) or jerk (order 2:
+            um/frame^3, rad/frame^3). Larger follows changes of speed sooner; smaller
+            averages the measurement noise more.
         init_velocity_sigma: 1-sigma of the unknown velocity after a first measurement, per
             axis (um/frame, rad/frame).
         init_acceleration_sigma: 1-sigma of the unknown acceleration after a first
-            measurement, per axis (um/frame^2, rad/frame^2).
-        max_gap: the longest gap (frames) predicted across; beyond it the model starts again
-            from the next measurement (:meth:`reset`).
+            measurement, per axis (um/frame^2, rad/frame^2; order 2 only).
+        max_gap: the longest gap (frames) predicted across (frames dropped while the tracker
+            was busy with an absolute measurement: 10-20 at 100 frames/s); beyond it the model
+            starts again from the next measurement. The prediction's error grows with the gap;
+            the tracker's innovation gate and period check catch one too far off.
 
     Usage: :meth:`update` with each accepted measurement (the first one starts the filter),
     :meth:`predict` before measuring the next frame, :meth:`reset` when the stream's history
     is lost.
     """
 
-    def __init__(self, *, jerk_sigma: tuple[float, float, float, float] = (0.9, 0.9, 2.0, 2e-3),
+    def __init__(self, *, order: int = 1,
+                 process_sigma: tuple[float, float, float, float] = (1.8, 1.8, 2.0, 5e-3),
                  init_velocity_sigma: tuple[float, float, float, float] = (30.0, 30.0, 20.0,
                                                                            0.1),
                  init_acceleration_sigma: tuple[float, float, float, float] = (3.0, 3.0, 5.0,
                                                                                0.01),
-                 max_gap: int = 5):
-        self.jerk_sigma = np.asarray(jerk_sigma, dtype=np.float64)
+                 max_gap: int = 30):
+        if order not in (1, 2):
+            raise ValueError(f"order must be 1 (constant velocity) or 2 (constant "
+                             f"acceleration), got {order!r}")
+        self.order = order
+        self.dim = order + 1
+        self.process_sigma = np.asarray(process_sigma, dtype=np.float64)
         self.init_velocity_sigma = np.asarray(init_velocity_sigma, dtype=np.float64)
         self.init_acceleration_sigma = np.asarray(init_acceleration_sigma, dtype=np.float64)
-        for name, v in (("jerk_sigma", self.jerk_sigma),
+        for name, v in (("process_sigma", self.process_sigma),
                         ("init_velocity_sigma", self.init_velocity_sigma),
                         ("init_acceleration_sigma", self.init_acceleration_sigma)):
             if v.shape != (4,) or not np.all(np.isfinite(v)) or np.any(v <= 0):
@@ -83,24 +103,29 @@ class MotionModel:
         """Forget the motion: the next :meth:`update` starts the filter again."""
         self.frame: int | None = None
         self.updates = 0
-        self.x = np.zeros((4, 3))               # per axis: position, velocity, acceleration
-        self.P = np.zeros((4, 3, 3))            # per axis covariance
+        self.x = np.zeros((4, self.dim))        # per axis: position, velocity (acceleration)
+        self.P = np.zeros((4, self.dim, self.dim))      # per axis covariance
 
     @property
     def started(self) -> bool:
         """The filter holds a measurement."""
         return self.frame is not None
 
-    @staticmethod
-    def _transition(dt: float) -> np.ndarray:
+    def _transition(self, dt: float) -> np.ndarray:
+        if self.order == 1:
+            return np.array([[1.0, dt], [0.0, 1.0]])
         return np.array([[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
 
     def _process(self, dt: float) -> np.ndarray:
-        """Process noise of white jerk over dt frames, per axis (4, 3, 3)."""
-        q = np.array([[dt ** 5 / 20, dt ** 4 / 8, dt ** 3 / 6],
-                      [dt ** 4 / 8, dt ** 3 / 3, dt ** 2 / 2],
-                      [dt ** 3 / 6, dt ** 2 / 2, dt]])
-        return (self.jerk_sigma ** 2)[:, None, None] * q[None]
+        """Process noise over dt frames, per axis (4, dim, dim): white acceleration (order 1)
+        or white jerk (order 2), continuous-time integrals."""
+        if self.order == 1:
+            q = np.array([[dt ** 3 / 3, dt ** 2 / 2], [dt ** 2 / 2, dt]])
+        else:
+            q = np.array([[dt ** 5 / 20, dt ** 4 / 8, dt ** 3 / 6],
+                          [dt ** 4 / 8, dt ** 3 / 3, dt ** 2 / 2],
+                          [dt ** 3 / 6, dt ** 2 / 2, dt]])
+        return (self.process_sigma ** 2)[:, None, None] * q[None]
 
     def _propagate(self, frame: int) -> tuple[np.ndarray, np.ndarray, int]:
         ahead = int(frame) - int(self.frame)
@@ -127,8 +152,9 @@ class MotionModel:
         if not self.started:
             raise RuntimeError("the motion model has no measurement yet; call update() first")
         x, p, ahead = self._propagate(frame)
+        acc = x[:, 2].copy() if self.order == 2 else np.zeros(4)
         return Prediction(int(frame), x[:, 0].copy(), np.sqrt(p[:, 0, 0]), x[:, 1].copy(),
-                          x[:, 2].copy(), ahead)
+                          acc, ahead)
 
     def update(self, frame: int, measurement: np.ndarray | tuple[float, ...],
                sigma: np.ndarray | tuple[float, ...]) -> np.ndarray:
@@ -147,18 +173,19 @@ class MotionModel:
                 or int(frame) < int(self.frame):
             self.frame = int(frame)
             self.updates = 1
-            self.x = np.zeros((4, 3))
+            self.x = np.zeros((4, self.dim))
             self.x[:, 0] = z
-            self.P = np.zeros((4, 3, 3))
+            self.P = np.zeros((4, self.dim, self.dim))
             self.P[:, 0, 0] = r
             self.P[:, 1, 1] = self.init_velocity_sigma ** 2
-            self.P[:, 2, 2] = self.init_acceleration_sigma ** 2
+            if self.order == 2:
+                self.P[:, 2, 2] = self.init_acceleration_sigma ** 2
             return np.zeros(4)
         x, p, _ = self._propagate(frame)
         nu = z - x[:, 0]
         nu[3] = math.remainder(nu[3], 2 * math.pi)
         s = p[:, 0, 0] + r                                   # innovation variance (4,)
-        k = p[:, :, 0] / s[:, None]                           # gain (4, 3)
+        k = p[:, :, 0] / s[:, None]                           # gain (4, dim)
         self.x = x + k * nu[:, None]
         self.P = p - k[:, :, None] * p[:, 0, None, :]
         self.P = 0.5 * (self.P + np.swapaxes(self.P, 1, 2))

@@ -46,6 +46,9 @@ MAX_TALBOT_RESIDUAL = 0.3
 #: code-period lobes measure it unambiguously within +-1.5 periods; a larger one is a change
 #: of speed (or a jump) and gets a full measurement.
 GATE_PERIODS = 1.0
+#: An absolute measurement farther than this from the motion model's prediction (periods)
+#: starts the model again from it (a jump: the velocity before it means nothing after it).
+RESTART_PERIODS = 0.25
 #: Largest Z innovation accepted without a full measurement, um.
 MAX_Z_STEP_UM = 10.0
 #: Largest change of a lattice vector from its prediction in one frame, cycles/px (the lobes'
@@ -442,7 +445,7 @@ class Tracker:
             if self.motion.updates >= 2 and index > self.motion.frame:
                 pr = self.motion.predict(index)
                 off = max(abs(res.x_um - pr.mean[0]), abs(res.y_um - pr.mean[1]))
-                restart = off > self.gate_periods * self.setup.pattern.period_um
+                restart = off > RESTART_PERIODS * self.setup.pattern.period_um
         state = self._accept_absolute(index, res, restart)
         # The code-period lobes' constants along pattern x and y, for the next tracked frame's
         # three-period unwrap: one more product of the lobes, at the decoded lattice.

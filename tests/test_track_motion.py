@@ -1,0 +1,236 @@
+"""Tracking by acceleration: the motion model, the innovation gate, the period-slip check, the
+frame queue's drop accounting and the sequence numbers of the live stream (issue 24)."""
+from __future__ import annotations
+
+import json
+import math
+import socket
+import threading
+
+import numpy as np
+import pytest
+
+import holopose as hp
+from holopose.simulate.canvas import CanvasSimulator
+from holopose.simulate.hologram import simulate_batch
+from holopose.track import PoseServer, Tracker
+from holopose.track.live import FrameQueue, PacedSource, QueuedFrame, run_live
+from holopose.track.motion import MotionModel
+
+SMALL = hp.SetUp.default().replace(shape=(768, 768))
+P = SMALL.pattern.period_um
+X0, Y0, ALPHA = 55_000.0, 55_000.0, 0.35
+
+
+@pytest.fixture(scope="module")
+def canvas():
+    return CanvasSimulator(SMALL, x0_um=X0, y0_um=Y0, alpha_rad=ALPHA, reach_um=120.0,
+                           max_z_um=20.0)
+
+
+# --------------------------------------------------------------------------- motion model
+def test_motion_model_predicts_constant_velocity_and_acceleration():
+    """Constant velocity: exact with either model; constant acceleration: exact with the
+    constant-acceleration model, a lag of the acceleration itself with the default one."""
+    m = MotionModel()
+    for k in range(5):
+        m.update(k, (3.0 * k, -13.5 * k, 1.0, 0.1 - 0.02 * k), (1e-3, 1e-3, 1e-2, 1e-5))
+    np.testing.assert_allclose(m.predict(5).mean, (15.0, -67.5, 1.0, 0.0), atol=1e-3)
+    for k in range(5, 10):
+        m.update(k, (15.0 + 3.0 * (k - 5) + 0.5 * (k - 5) ** 2, -13.5 * k, 1.0, 0.1 - 0.02 * k),
+                 (1e-3, 1e-3, 1e-2, 1e-5))
+    x10 = 15.0 + 15.0 + 12.5
+    assert 0.5 < x10 - m.predict(10).mean[0] < 1.2      # lags by about a = 1
+    m = MotionModel(order=2)
+    with pytest.raises(RuntimeError):
+        m.predict(0)
+    assert not m.can_predict(1)
+
+    def pose(k):   # X: constant acceleration; Y: constant speed; Z, alpha: still and turning
+        return (10.0 + 2.0 * k + 0.3 * k * k, -5.0 - 13.5 * k, 7.0, 0.2 + 0.01 * k)
+    for k in range(6):
+        nu = m.update(k, pose(k), (1e-3, 1e-3, 1e-2, 1e-5))
+        if k == 0:
+            assert np.all(nu == 0)
+    assert m.can_predict(6) and not m.can_predict(6 + m.max_gap + 1)
+    pr = m.predict(6)
+    np.testing.assert_allclose(pr.mean, pose(6), atol=0.02)
+    np.testing.assert_allclose(pr.velocity[:2], (2.0 + 0.6 * 6, -13.5), atol=0.05)
+    assert pr.acceleration[0] == pytest.approx(0.6, abs=0.02)
+    # across a gap of three frames (dropped frames) too
+    np.testing.assert_allclose(m.predict(8).mean, pose(8), atol=0.05)
+    # the innovation of a change of speed
+    nu = m.update(6, (pose(6)[0] + 4.0, *pose(6)[1:]), (1e-3, 1e-3, 1e-2, 1e-5))
+    assert nu[0] == pytest.approx(4.0, abs=0.05) and abs(nu[1]) < 0.05
+    # a gap longer than max_gap starts again
+    m.update(6 + m.max_gap + 5, (0.0, 0.0, 0.0, 0.0), (1e-3,) * 4)
+    assert m.updates == 1
+    with pytest.raises(ValueError, match="4 finite"):
+        MotionModel(process_sigma=(1.0, 1.0, 1.0))
+    with pytest.raises(ValueError, match="order"):
+        MotionModel(order=3)
+
+
+# --------------------------------------------------------------------------- the tracker
+def _track(canvas, positions, **kw):
+    tracker = Tracker(SMALL, reread_every=0, **kw)
+    out = []
+    for k, (x, y) in enumerate(positions):
+        out.append(tracker.update(canvas.frame(X0 + x, Y0 + y, 5.0, seed=k), index=k))
+    return tracker, out
+
+
+def test_fast_steady_motion_is_tracked_and_a_change_of_speed_remeasured(canvas):
+    """1.3 periods a frame (three times the old speed limit, and beyond the fine phases'
+    half period), then a dead stop: tracked from the third frame; the stop (an innovation of
+    1.3 periods) is re-measured, then tracked again. A stop from 0.85 periods a frame on each
+    axis is tracked through (within the gate, and measured right)."""
+    v = 1.3 * P
+    pos = [(-60 + v * k, -20 + 0.1 * v * k) for k in range(9)]
+    pos += [pos[-1]] * 4                                   # stops dead
+    tracker, out = _track(canvas, pos)
+    modes = [r.mode for r in out]
+    assert modes[:9].count("track") >= 6, [(r.mode, r.remeasure, r.note) for r in out]
+    assert out[9].mode == "acquire" and out[9].remeasure == "innovation"
+    assert out[9].innovation_xy_um > P
+    assert modes[-1] == "track"
+    for r, (x, y) in zip(out, pos):
+        assert r.decoded and max(abs(r.x_um - X0 - x), abs(r.y_um - Y0 - y)) < 0.02
+    assert [r.seq for r in out] == list(range(len(out)))
+    tracked = [r for r in out if r.mode == "track"]
+    assert all(r.remeasure == "" and r.innovation_xy_um < P for r in tracked)
+    v = 0.85 * P
+    pos = [(-50 + v * k, -50 + v * k) for k in range(7)] + [(-50 + 6 * v, -50 + 6 * v)] * 2
+    _, out = _track(canvas, pos)
+    assert [r.mode for r in out[-3:]] == ["track"] * 3
+    assert out[-2].innovation_xy_um == pytest.approx(v, abs=0.3)
+    assert all(abs(r.x_um - X0 - x) < 0.02 for r, (x, _) in zip(out, pos))
+
+
+@pytest.mark.parametrize("jump_periods, code_lobes", [(1, False), (3, True), (1, True)])
+def test_a_period_slip_is_caught_and_never_output(canvas, monkeypatch, jump_periods,
+                                                   code_lobes):
+    """Steady motion, then the true position jumps by exactly one (three) periods in one
+    frame. The fine phases cannot see it (modulo one period): without the code-period lobes
+    (forced off here) a one-period jump is a slip, and so is a three-period one with them
+    (modulo three periods). The code bits at the tracked site catch both: the frame is
+    re-measured and no output is wrong. With the code-period lobes a one-period jump is no
+    slip: they measure it (an innovation of one period, within the gate)."""
+    if not code_lobes:
+        monkeypatch.setattr("holopose.track.tracker.MIN_CODE_SNR", math.inf)
+    v = 0.3 * P
+    pos = [(-40 + v * k, 10.0) for k in range(6)]
+    x_last = pos[-1][0]
+    pos += [(x_last + v * k + jump_periods * P, 10.0) for k in range(1, 5)]
+    tracker, out = _track(canvas, pos)
+    for r, (x, y) in zip(out, pos):
+        assert r.decoded and abs(r.x_um - X0 - x) < 0.02 and abs(r.y_um - Y0 - y) < 0.02, \
+            [(q.mode, q.remeasure, q.note) for q in out]
+    hit = out[6]
+    if code_lobes and jump_periods == 1:
+        assert hit.mode == "track" and hit.innovation_xy_um == pytest.approx(P, abs=0.1)
+        assert tracker.slips_caught == 0
+    else:
+        assert hit.mode == "acquire" and hit.remeasure == "slip", (hit.mode, hit.note)
+        assert tracker.slips_caught == 1 and "period slip" in hit.note
+        assert hit.innovation_xy_um < 0.5 * P     # the lobes alone saw no jump
+    assert out[-1].mode == "track"
+
+
+def test_without_the_period_check_a_three_period_jump_would_be_output(canvas):
+    """Why the check exists: with it off, the same jump of three periods passes the lobes."""
+    v = 0.3 * P
+    pos = [(-40 + v * k, 10.0) for k in range(6)]
+    pos += [(pos[-1][0] + v + 3 * P, 10.0)]
+    _, out = _track(canvas, pos, period_check=False)
+    assert out[6].mode == "track" and abs(out[6].x_um - X0 - pos[6][0]) == pytest.approx(
+        3 * P, abs=0.05)
+
+
+def test_rotation_is_predicted(canvas):
+    """A steady rotation of 0.03 rad a frame (beyond the old 0.02 limit) is tracked."""
+    poses = [hp.Pose(x_um=X0, y_um=Y0, z_um=3.0, alpha_rad=ALPHA + 0.03 * k) for k in range(6)]
+    frames = simulate_batch(SMALL, poses, seed=5).numpy().astype(np.uint8)
+    tracker = Tracker(SMALL, reread_every=0)
+    out = [tracker.update(f, index=k) for k, f in enumerate(frames)]
+    assert [r.mode for r in out[3:]] == ["track"] * 3, [(r.mode, r.note) for r in out]
+    for r, p in zip(out, poses):
+        assert abs(math.remainder(r.alpha_rad - p.alpha_rad, 2 * math.pi)) < 1e-4
+        assert abs(r.x_um - p.x_um) < 0.02
+
+
+# --------------------------------------------------------------------------- frame queue
+def test_frame_queue_drops_the_oldest_and_counts_every_drop():
+    q = FrameQueue(2)
+    assert [q.put(QueuedFrame(k, 0.0, None)) for k in range(5)] == [0, 0, 1, 1, 1]
+    assert q.dropped == 3 and q.dropped_indices == [0, 1, 2] and len(q) == 2
+    item, dropped = q.get()
+    assert item.index == 3 and dropped == 3
+    q.close()
+    assert q.get()[0].index == 4 and q.get() is None
+    with pytest.raises(RuntimeError):
+        q.put(QueuedFrame(9, 0.0, None))
+    assert q.stats() == {"put": 5, "dropped": 3, "got": 2, "max_depth": 2, "maxsize": 2}
+    with pytest.raises(ValueError):
+        FrameQueue(0)
+
+
+def test_paced_source_delivers_in_order_and_closes():
+    q = FrameQueue(100)
+    src = PacedSource([np.zeros(2)] * 3, q, fps=500.0, count=7).start()
+    src.join(5.0)
+    got = []
+    while (item := q.get(timeout_s=1.0)) is not None:
+        got.append(item[0].index)
+    assert got == list(range(7)) and len(src.late_ms) == 7
+
+
+# --------------------------------------------------------------------------- live stream
+def test_live_stream_carries_seq_and_frame_drops(canvas):
+    """Frames through a queue that drops (a slow tracker), tracked and published: the client
+    sees seq without gaps, the dropped frames as gaps in ``frame`` and in
+    ``frames_dropped``."""
+    pos = [(-30 + 0.2 * P * k, 0.0) for k in range(8)]
+    frames = [canvas.frame(X0 + x, Y0 + y, 5.0, seed=k) for k, (x, y) in enumerate(pos)]
+    q = FrameQueue(3)
+    for k in range(6):                     # 0, 1, 2 dropped: the tracker was not there yet
+        q.put(QueuedFrame(k, float(k), frames[k]))
+    received: list[dict] = []
+    with PoseServer() as server:
+        host, port = server.address
+
+        def client() -> None:
+            with socket.create_connection((host, port), timeout=30) as sock:
+                lines = sock.makefile("r", encoding="utf-8")
+                json.loads(lines.readline())
+                for line in lines:
+                    received.append(json.loads(line))
+        th = threading.Thread(target=client)
+        th.start()
+        assert server.wait_for_clients(1, 10.0)
+        tracker = Tracker(SMALL, reread_every=0)
+        done = threading.Event()
+
+        def later() -> None:               # two more frames while the tracker works
+            done.wait(30)
+            q.put(QueuedFrame(6, 6.0, frames[6]))
+            q.put(QueuedFrame(7, 7.0, frames[7]))
+            q.close()
+        feeder = threading.Thread(target=later)
+        feeder.start()
+
+        class Signal:
+            def publish(self, record):
+                if record["frame"] == 5:
+                    done.set()
+        summary = run_live(q, tracker, publishers=[server, Signal()])
+        feeder.join()
+        server.close(timeout_s=5.0)
+        th.join(10.0)
+    assert [r["seq"] for r in received] == list(range(len(received))) == list(range(5))
+    assert [r["frame"] for r in received] == [3, 4, 5, 6, 7]
+    assert [r["frames_dropped"] for r in received] == [3, 3, 3, 3, 3]
+    assert summary["queue"]["dropped"] == q.dropped == 3 and q.dropped_indices == [0, 1, 2]
+    assert all(r["dropped"] == 0 for r in received)       # none lost on the socket
+    assert all(r["decoded"] for r in received) and received[-1]["mode"] == "track"
+    assert summary["frames"] == 5
