@@ -86,6 +86,7 @@ nav:
       - X, Y and alpha: guide/xy.md
       - One frame's pose: guide/pose.md
       - Tracking and live streams: guide/tracking.md
+      - Closing a loop: guide/closing-a-loop.md
       - Pose files: guide/pose-files.md
       - Reports: guide/reports.md
       - Simulation and datasets: guide/simulation.md

@@ -107,7 +107,8 @@ def pose_file(tmp_path_factory):
             record = {c: float("nan") for c in POSE_COLUMNS}
             record.update(frame=k, t_s=k / 25, x_um=100.0 + k, y_um=200.0, z_um=1.5,
                           alpha_rad=0.1, decoded=k != 1, mode="track" if k else "acquire",
-                          note="lost # the code" if k == 1 else "")
+                          note="lost # the code" if k == 1 else "", seq=k, frames_dropped=0,
+                          remeasure="start" if k == 0 else "")
             sink.write(record)
     return path
 

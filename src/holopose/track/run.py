@@ -69,6 +69,7 @@ def run_tracking(source: Iterable[Frame], tracker: Tracker, *, sinks: Sequence[A
                     tracker.note_error()
                     errors.append(str(exc))
                 track_s += time.perf_counter() - t0
+            record["seq"] = count          # every record of this run, without gaps
             for sink in sinks:
                 sink.write(record)
             for pub in publishers:
@@ -86,6 +87,8 @@ def run_tracking(source: Iterable[Frame], tracker: Tracker, *, sinks: Sequence[A
         "frames": count,
         "counts": dict(tracker.counts),
         "rereads_corrected": tracker.rereads_corrected,
+        "remeasures": {k: v for k, v in tracker.remeasures.items() if v},
+        "slips_caught": tracker.slips_caught,
         "time_ms_median": {k: float(np.median(v)) for k, v in times.items()},
         "time_ms_median_all": float(np.median(all_ms)) if all_ms else math.nan,
         "tracker_fps": count / track_s if track_s > 0 else math.nan,
