@@ -16,7 +16,7 @@ __all__ = ["Table"]
 
 
 _POSE_REQUIRED = ("frame", "x_um", "y_um", "z_um", "alpha_rad", "decoded")
-_TEXT_COLUMNS = ("mode", "note")
+_TEXT_COLUMNS = ("mode", "note", "remeasure")
 
 
 Table = dict[str, np.ndarray]

@@ -38,7 +38,8 @@ import numpy as np
 
 from holopose.io.writers import atomic_path
 from holopose.track.records import (FORMAT, POSE_COLUMNS, POSE_UNITS, READABLE_FORMATS,
-                                    OPTIONAL_COLUMNS, TRUTH_COLUMNS, format_value)
+                                    OPTIONAL_COLUMNS, STREAM_COLUMNS, TRUTH_COLUMNS,
+                                    format_value)
 
 __all__ = ["CsvSink", "JsonLinesSink", "read_poses", "write_truth", "read_truth",
            "TRUTH_FORMAT", "json_header", "json_record", "decode_json_record"]
@@ -55,16 +56,23 @@ def _units_line(columns: Sequence[str], units: Mapping[str, str]) -> str:
     return "# units: " + ", ".join(f"{c}={units[c]}" for c in columns if units.get(c))
 
 
-def _check_record(record: Mapping[str, Any]) -> None:
+def _check_record(record: Mapping[str, Any], seq: int = 0) -> Mapping[str, Any]:
+    """The record, checked; one written before holopose-poses-4 (without
+    :data:`~holopose.track.records.STREAM_COLUMNS`) gets them: ``seq`` (the writer's count),
+    ``frames_dropped`` 0, NaN innovations, ``remeasure`` ""."""
     if not isinstance(record, Mapping):
         raise TypeError(f"a pose record is a dict with the keys {', '.join(POSE_COLUMNS)}; got "
                         f"{type(record).__name__}")
+    if not any(c in record for c in STREAM_COLUMNS):
+        record = {**record, "seq": int(seq), "frames_dropped": 0, "innovation_xy_um": math.nan,
+                  "innovation_z_um": math.nan, "remeasure": ""}
     missing = [c for c in POSE_COLUMNS if c not in record]
     extra = sorted(set(record) - set(POSE_COLUMNS))
     if missing or extra:
         raise ValueError("a pose record has exactly the keys of holopose.track.records."
                          "POSE_COLUMNS" + (f"; missing {missing}" if missing else "")
                          + (f"; unexpected {extra}" if extra else ""))
+    return record
 
 
 def _plain(value: Any) -> Any:
@@ -79,10 +87,11 @@ def json_header() -> dict[str, Any]:
     return {"format": FORMAT, "units": dict(POSE_UNITS), "columns": list(POSE_COLUMNS)}
 
 
-def json_record(record: Mapping[str, Any]) -> dict[str, Any]:
+def json_record(record: Mapping[str, Any], seq: int = 0) -> dict[str, Any]:
     """A pose record as a JSON-ready dict: NumPy scalars as Python numbers, NaN/inf as None
-    (JSON has neither); keys in :data:`POSE_COLUMNS` order."""
-    _check_record(record)
+    (JSON has neither); keys in :data:`POSE_COLUMNS` order (``seq``: the sequence number of a
+    record that lacks the holopose-poses-4 columns)."""
+    record = _check_record(record, seq)
     out: dict[str, Any] = {}
     for c in POSE_COLUMNS:
         v = _plain(record[c])
@@ -175,8 +184,9 @@ class CsvSink(_Sink):
                    + _csv_line(POSE_COLUMNS))
 
     def write(self, record: Mapping[str, Any]) -> None:
-        """Append one record (a dict with exactly the keys of POSE_COLUMNS)."""
-        _check_record(record)
+        """Append one record (a dict with exactly the keys of POSE_COLUMNS; one without the
+        holopose-poses-4 stream columns gets them, ``seq`` its row number)."""
+        record = _check_record(record, self.count)
         self._emit(_csv_line(format_value(_plain(record[c])) for c in POSE_COLUMNS))
         self.count += 1
 
@@ -218,8 +228,9 @@ class JsonLinesSink(_Sink):
         self._emit(json.dumps(json_header()) + "\n")
 
     def write(self, record: Mapping[str, Any]) -> None:
-        """Append one record (a dict with exactly the keys of POSE_COLUMNS)."""
-        self._emit(json.dumps(json_record(record), allow_nan=False) + "\n")
+        """Append one record (a dict with exactly the keys of POSE_COLUMNS; one without the
+        holopose-poses-4 stream columns gets them, ``seq`` its row number)."""
+        self._emit(json.dumps(json_record(record, self.count), allow_nan=False) + "\n")
         self.count += 1
 
 

@@ -263,7 +263,7 @@ class PoseServer:
         Args:
             record: a dict with exactly the keys of POSE_COLUMNS (ValueError otherwise).
         """
-        message = json_record(record)
+        message = json_record(record, self.published)
         with self._lock:
             if self._closed:
                 raise RuntimeError("this PoseServer is closed")
