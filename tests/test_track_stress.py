@@ -52,4 +52,4 @@ def test_stress_motions_reach_what_the_table_says():
            "tracked": 1.0, "remeasured": 0.0, "lost": 0.0, "xy_rms_um": 0.001,
            "xy_max_um": 0.002, "z_rms_um": 0.01, "z_max_um": 0.02, "wrong": 0,
            "slips_caught": 0, "reasons": {"start": 1}}
-    assert "| m | 3 | 1.00 | 0.100 | 100.0 % |" in stress_table({"rows": [row]})
+    assert "| m | 3 | 1.00 | 0.100 | 100.00 % |" in stress_table({"rows": [row]})

@@ -125,17 +125,20 @@ class PacedSource:
     Frame k is put at start + k / fps (never earlier; later only if the thread was not
     scheduled in time, which the ``late_ms`` statistics show) and stamped with the Unix time
     at which it was put: its arrival. ``frames`` may be shorter than ``count``: it is then
-    delivered cyclically (a periodic motion).
+    delivered cyclically (a periodic motion), or in the order ``order`` gives (frame k is
+    ``frames[order[k]]``).
     """
 
     def __init__(self, frames: Sequence[Any], queue: FrameQueue, *, fps: float,
-                 count: int | None = None):
+                 count: int | None = None, order: Sequence[int] | None = None):
         if not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
             raise ValueError(f"fps must be a finite number > 0, got {fps!r}")
         if not len(frames):
             raise ValueError("frames is empty")
         self.frames, self.queue, self.fps = frames, queue, float(fps)
-        self.count = len(frames) if count is None else int(count)
+        self.count = (len(order) if order is not None else len(frames)) if count is None \
+            else int(count)
+        self.order = order
         self.late_ms: list[float] = []
         self._thread = threading.Thread(target=self._run, name="holopose-paced-source",
                                         daemon=True)
@@ -165,7 +168,8 @@ class PacedSource:
                 if self._stop.is_set():
                     break
                 self.late_ms.append((time.perf_counter() - due) * 1e3)
-                self.queue.put(QueuedFrame(k, time.time(), self.frames[k % n]))
+                j = self.order[k % len(self.order)] if self.order is not None else k % n
+                self.queue.put(QueuedFrame(k, time.time(), self.frames[j]))
         finally:
             self.queue.close()
 
@@ -222,14 +226,15 @@ def run_live(queue: FrameQueue, tracker: Tracker, *, publishers: Sequence[Any] =
 
 
 def robot_path(count: int, *, x0_um: float = 55_000.0, y0_um: float = 55_000.0,
-               amplitude_um: float = 100.0, z_amplitude_um: float = 10.0,
-               alpha_rad: float = 0.35) -> np.ndarray:
+               amplitude_um: float = 100.0, z_amplitude_um: float = 10.0) -> np.ndarray:
     """A periodic motion at a robot's speed: (count, 3) of X, Y, Z (um) over one period of
-    ``count`` frames (X = x0 + A cos t, Y = y0 + A sin 2t, Z = Az sin t): up to
-    A 2 pi sqrt(1 + 4) / count um a frame (3.5 um at 400 frames: 0.35 mm/s at 100 frames/s)."""
+    ``count`` frames, X = x0 + A (cos t - 1), Y = y0 + A (1 - cos 2t) / 2, Z = Az (1 - cos t),
+    starting at rest at (x0, y0, 0): up to about A 2 pi sqrt(2) / count um a frame (2.2 um at
+    400 frames: 0.22 mm/s at 100 frames/s)."""
     t = 2 * math.pi * np.arange(count) / count
-    return np.stack([x0_um + amplitude_um * np.cos(t), y0_um + amplitude_um * np.sin(2 * t),
-                     z_amplitude_um * np.sin(t)], 1)
+    return np.stack([x0_um + amplitude_um * (np.cos(t) - 1),
+                     y0_um + amplitude_um * 0.5 * (1 - np.cos(2 * t)),
+                     z_amplitude_um * (1 - np.cos(t))], 1)
 
 
 _CLIENT = r"""
@@ -253,12 +258,15 @@ with open(out, "w") as fh:
 def latency_benchmark(*, fps: float = 100.0, frames: int = 1000, queue_size: int = 2,
                       unique_frames: int = 400, setup: SetUp | None = None, seed: int = 0,
                       reread_every: int = 0, period_check: bool = True,
+                      amplitude_um: float = 200.0, rest_s: float = 1.0,
                       progress: bool = True) -> dict[str, Any]:
     """Frame arrival to pose received, through the whole live path, on this machine.
 
     ``unique_frames`` frames of 1024 x 1024 px (the default set-up) along :func:`robot_path`
-    are simulated first (:class:`holopose.simulate.canvas.CanvasSimulator`, about 0.1 s
-    each), then delivered at ``fps`` by a :class:`PacedSource` (cyclically, ``frames`` in all)
+    (amplitude ``amplitude_um``) and 10 at its start are simulated first
+    (:class:`holopose.simulate.canvas.CanvasSimulator`, about 0.1 s each), then delivered at
+    ``fps`` by a :class:`PacedSource`: ``rest_s`` s at rest (the robot waits for the tracker
+    to lock on), then the motion (cyclically, ``frames`` in all)
     into a :class:`FrameQueue` of ``queue_size``; the tracker takes them in this process and
     publishes each pose on a :class:`holopose.track.PoseServer` (TCP, 127.0.0.1); a client in
     another Python process reads the stream and notes, per record, its clock minus the
@@ -273,7 +281,8 @@ def latency_benchmark(*, fps: float = 100.0, frames: int = 1000, queue_size: int
         The record of the last JSON line: ``p50_ms``, ``p99_ms``, ``max_ms`` over the frames
         after the tracker first tracked (``all_p99_ms``, ``all_max_ms``: every frame, the
         first absolute measurements included), ``dropped`` (frames the queue dropped),
-        ``dropped_once_tracking`` (after the first tracked frame), ``frames`` (delivered),
+        ``dropped_once_tracking`` (after the first tracked frame), ``moving_p99_ms``,
+        ``moving_max_ms``, ``dropped_moving`` (once the motion started), ``frames`` (delivered),
         ``received``, ``records_lost`` (seq gaps at the client), the tracker's own time per
         frame, the counts per mode, the source's lateness, and the set-up of the run.
     """
@@ -281,22 +290,31 @@ def latency_benchmark(*, fps: float = 100.0, frames: int = 1000, queue_size: int
     from holopose.simulate.canvas import CanvasSimulator
     from holopose.track.stream import PoseServer
     s = SetUp.default() if setup is None else setup
-    n_unique = max(1, min(int(unique_frames), int(frames)))
-    path = robot_path(n_unique)
+    n_unique = max(2, int(unique_frames))
+    path = robot_path(n_unique, amplitude_um=amplitude_um)
+    # At rest for rest_s first (the robot waits for the tracker to lock on: each absolute
+    # measurement costs tens of frames at 100 frames/s), then the periodic motion.
+    n_rest = 10
+    rest = int(round(rest_s * fps))
+    order = [k % n_rest for k in range(min(rest, int(frames)))]
+    order += [n_rest + (j % n_unique) for j in range(int(frames) - len(order))]
     t0 = time.perf_counter()
-    reach = float(np.abs(path[:, :2] - path[:1, :2].mean(0)).max()) + 20
-    sim = CanvasSimulator(s, x0_um=55_000.0, y0_um=55_000.0, alpha_rad=0.35,
-                          reach_um=reach + 100, max_z_um=15.0)
-    imgs = [sim.frame(float(x), float(y), float(z), seed=seed + k)
-            for k, (x, y, z) in enumerate(path)]
+    reach = float(np.abs(path[:, :2] - path[:1, :2]).max()) / 2 + 20
+    centre = path[:, :2].min(0) / 2 + path[:, :2].max(0) / 2
+    sim = CanvasSimulator(s, x0_um=float(centre[0]), y0_um=float(centre[1]), alpha_rad=0.35,
+                          reach_um=reach, max_z_um=float(np.abs(path[:, 2]).max()) + 5)
+    imgs = [sim.frame(float(path[0, 0]), float(path[0, 1]), float(path[0, 2]),
+                      seed=seed + 10_000 + k) for k in range(n_rest)]
+    imgs += [sim.frame(float(x), float(y), float(z), seed=seed + k)
+             for k, (x, y, z) in enumerate(path)]
     del sim
     sim_s = time.perf_counter() - t0
     if progress:
-        print(f"simulated {n_unique} frames of {s.shape[0]} x {s.shape[1]} px in {sim_s:.0f} s",
+        print(f"simulated {len(imgs)} frames of {s.shape[0]} x {s.shape[1]} px in {sim_s:.0f} s",
               file=sys.stderr, flush=True)
     tracker = Tracker(s, reread_every=reread_every, period_check=period_check)
-    for k in range(min(4, n_unique)):     # warm the meters (their grids, every path)
-        tracker.update(imgs[k], index=k)
+    for k in range(4):     # warm the meters (their grids, every path)
+        tracker.update(imgs[n_rest + k], index=k)
     tracker.reset()
     tracker.counts = {k: 0 for k in tracker.counts}
     tracker.remeasures = {k: 0 for k in tracker.remeasures}
@@ -315,7 +333,7 @@ def latency_benchmark(*, fps: float = 100.0, frames: int = 1000, queue_size: int
             client.kill()
             raise RuntimeError("the stream client did not connect")
         queue = FrameQueue(queue_size)
-        source = PacedSource(imgs, queue, fps=fps, count=int(frames))
+        source = PacedSource(imgs, queue, fps=fps, order=order)
         t1 = time.perf_counter()
         source.start()
         summary = run_live(queue, tracker, publishers=[server])
@@ -342,6 +360,11 @@ def latency_benchmark(*, fps: float = 100.0, frames: int = 1000, queue_size: int
         "all_p50_ms": float(np.percentile(lat, 50)) if len(lat) else math.nan,
         "all_p99_ms": float(np.percentile(lat, 99)) if len(lat) else math.nan,
         "all_max_ms": float(lat.max()) if len(lat) else math.nan,
+        "moving_p99_ms": float(np.percentile(lat[frames_rx >= rest], 99))
+        if (frames_rx >= rest).any() else math.nan,
+        "moving_max_ms": float(lat[frames_rx >= rest].max())
+        if (frames_rx >= rest).any() else math.nan,
+        "dropped_moving": int((dropped_idx >= rest).sum()),
         "dropped": int(queue.dropped),
         "dropped_once_tracking": int((dropped_idx > first).sum()) if first >= 0 else -1,
         "records_lost": int((np.diff(seqs) - 1).clip(min=0).sum()) if len(seqs) else 0,
@@ -351,6 +374,6 @@ def latency_benchmark(*, fps: float = 100.0, frames: int = 1000, queue_size: int
         "source_late_ms": {"p99": float(np.percentile(late, 99)), "max": float(late.max())},
         "wall_s": wall, "simulate_s": sim_s, "torch_threads": torch.get_num_threads(),
         "reread_every": reread_every, "period_check": period_check,
-        "max_speed_um_per_frame": float(np.hypot(*np.diff(path[:, :2], axis=0).T).max())
-        if n_unique > 1 else 0.0,
+        "max_speed_um_per_frame": float(np.hypot(*np.diff(path[:, :2], axis=0).T).max()),
+        "rest_frames": len([j for j in order if j < n_rest]),
     }

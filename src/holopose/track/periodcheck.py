@@ -8,9 +8,9 @@ own (one small FFT, :class:`holopose.optics.offaxis.FocusedSideband`), each site
 the lattice positions that the tracked pose puts there (the decoder's thumbnails,
 :mod:`holopose.pattern.reading`), and the map of contrasts is correlated with the dot layout
 (:func:`holopose.pattern.code.dot_present`, reference lines, full lines and code bits) at the
-tracked site and at every site up to ``reach`` periods away on each axis. The tracked site
-must correlate best, by a margin: a position one, two or three periods off (a period slip)
-puts other code bits and other line roles there and loses.
+tracked site and at every site up to ``reach`` periods away on each axis (12 by default). The
+tracked site must correlate best, by a margin: a position one or more periods off (a period
+slip) puts other code bits or other line roles there and loses.
 
 On the default set-up a 384 x 384 px patch holds 26 x 26 sites, about 8 code bits on each axis.
 """
@@ -28,12 +28,20 @@ from holopose.pattern.code import dot_present
 from holopose.pattern.lattice import Lattice
 from holopose.pattern.reading import _thumbnails
 
-__all__ = ["PeriodCheck", "PeriodVerdict", "MIN_CORRELATION", "MIN_MARGIN"]
+__all__ = ["PeriodCheck", "PeriodVerdict", "MIN_CORRELATION", "MIN_MARGIN", "REACH"]
 
 #: Smallest correlation of the site contrasts with the layout at the tracked site.
 MIN_CORRELATION = 0.5
-#: Smallest margin of that correlation over the best other site.
-MIN_MARGIN = 0.08
+#: Smallest margin of that correlation over the best other site. A site whose code bits in
+#: the patch are the tracked site's (the patch holds about 8 bits an axis, the code is unique
+#: over 12) ties with it: the check cannot tell them apart and says so. Other sites fall
+#: behind by about 0.04 a differing code line; simulated frames correlate at 0.99 at the
+#: right site.
+MIN_MARGIN = 0.03
+#: Sites tried on each axis, -REACH..REACH periods: jumps of up to 12 periods (108 um on the
+#: default set-up) in one frame beyond the motion model's prediction are caught; a larger one
+#: only by the tracker's periodic code re-read.
+REACH = 12
 
 
 @dataclass(frozen=True)
@@ -70,7 +78,7 @@ class PeriodCheck:
     """
 
     def __init__(self, setup: SetUp, shape: tuple[int, int] | None = None, *,
-                 patch_px: int | None = None, reach: int = 3,
+                 patch_px: int | None = None, reach: int = REACH,
                  origin_px: tuple[int, int] | None = None):
         h, w = (int(n) for n in (tuple(shape) if shape is not None else setup.shape))
         n = min(384, min(h, w) // 2) if patch_px is None else int(patch_px)

@@ -301,8 +301,8 @@ def stress_table(result: dict[str, Any]) -> str:
         reasons = ", ".join(f"{k} {v}" for k, v in sorted(r["reasons"].items(),
                                                          key=lambda kv: -kv[1]))
         lines.append(f"| {r['motion']} | {r['frames']} | {r['v_max_periods']:.2f} | "
-                     f"{r['a_max_periods']:.3f} | {100 * r['tracked']:.1f} % | "
-                     f"{100 * r['remeasured']:.1f} % | {100 * r['lost']:.1f} % | "
+                     f"{r['a_max_periods']:.3f} | {100 * r['tracked']:.2f} % | "
+                     f"{100 * r['remeasured']:.2f} % | {100 * r['lost']:.2f} % | "
                      f"{r['xy_rms_um']:.4f} / {r['xy_max_um']:.4f} | "
                      f"{r['z_rms_um']:.3f} / {r['z_max_um']:.3f} | {r['wrong']} | "
                      f"{r['slips_caught']} | {reasons} |")
