@@ -38,7 +38,8 @@ class CanvasSimulator:
 
     Args:
         setup: the set-up (its ``shape`` is the frames').
-        x0_um, y0_um: the pattern position at the canvas centre, um.
+        x0_um: the pattern X at the canvas centre, um.
+        y0_um: the pattern Y at the canvas centre, um.
         alpha_rad: the in-plane angle of every frame, rad.
         reach_um: how far from (x0, y0) a frame's centre may go on each axis, um.
         max_z_um: the largest |Z| of the frames, um (sets the padding).

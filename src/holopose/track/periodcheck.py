@@ -102,7 +102,8 @@ class PeriodCheck:
 
         Args:
             img: the frame, float32 (H, W), checked.
-            x_um, y_um: the tracked pattern position of the centre pixel, um.
+            x_um: the tracked pattern X of the centre pixel, um.
+            y_um: the tracked pattern Y of the centre pixel, um.
             z_um: its refocus distance, um.
             g: the lattice vectors along pattern +x and +y, cycles/px of the frame.
             tilt_cpp: the object wave's offset from the carrier, cycles/px of the frame.
