@@ -12,7 +12,8 @@ assumed exact: the labels' error is then the Talbot Z's, about 0.1 um).
 
 Adaptation: one frame (``--frames``) at Z0, X, Y, alpha and the tilt drawn at random, adapted
 with the default options (``AdaptConfig``; ``--epochs`` to shorten). Test: ``--test`` frames of
-the same instrument at other X, Y, alpha, tilt and noise, Z uniform in Z0 +- 60 um (inside the Talbot Z's +-180 um window), never seen
+the same instrument at other X, Y, alpha, tilt and noise, Z uniform in Z0 +- 60 um (inside the
+Talbot Z's +-180 um window), never seen
 by the adaptation. For the shipped default model (before) and the adapted one (after): MAE, max,
 the share within 2 sigma, frames whose crops disagree; for the base also the MAE on the test
 frames inside its own -92.5..92.5 um range. The Talbot Z on the same frames is the reference.

@@ -33,6 +33,8 @@ import math
 import time
 from pathlib import Path
 
+import h5py
+import numpy as np
 import torch
 
 from holopose.focus.estimate import DEFAULT_Z_MODEL
@@ -72,7 +74,27 @@ def config(out: Path, crop: int, epochs: int, batch: int, threads: int, seed: in
                        z_range_um=(-92.5, 92.5), seed=seed, threads=threads, **recipe)
 
 
-def evaluate(out: Path, crop: int) -> dict:
+def _every(path: Path, every: int) -> Path:
+    """A bank of every ``every``-th row of ``path`` (its rows are in Z order: a stride keeps
+    the whole range), written once beside it."""
+    if every == 1:
+        return path
+    sub = path.with_name(f"{path.stem}-every{every}.h5")
+    if sub.exists():
+        return sub
+    part = sub.with_name(sub.name + ".part")
+    with h5py.File(path, "r") as f, h5py.File(part, "w") as g:
+        rows = np.flatnonzero(f["done"][:])[::every]
+        for name in ("holograms", "poses", "index", "done", "windows"):
+            g.create_dataset(name, data=f[name][:][rows] if name != "holograms"
+                             else np.stack([f[name][int(r)] for r in rows]))
+        for key, value in f.attrs.items():
+            g.attrs[key] = value
+    part.rename(sub)
+    return sub
+
+
+def evaluate(out: Path, crop: int, every: int = 1) -> dict:
     run = out / "tg1"
     ckpt = torch.load(run / "checkpoint.pt", map_location="cpu", weights_only=True)
     epochs_done = int(ckpt["epoch"]) + 1
@@ -81,10 +103,11 @@ def evaluate(out: Path, crop: int) -> dict:
     model.metadata["protocol"] = "sweep reading of the seed paper (benchmarks/paper_protocol.py)"
     snapshot = out / f"model-epoch-{epochs_done}"
     save_model(model, snapshot)
-    record: dict = {"epochs_completed": epochs_done, "model": str(snapshot), "tests": {}}
+    record: dict = {"epochs_completed": epochs_done, "model": str(snapshot), "every": every,
+                    "tests": {}}
     for name in ("sweep-test", RANDOM_TEST):
-        res = evaluate_models(str(bank_path(out, name, crop)), [str(snapshot), DEFAULT_Z_MODEL],
-                              progress=True)
+        bank = _every(bank_path(out, name, crop), every)
+        res = evaluate_models(str(bank), [str(snapshot), DEFAULT_Z_MODEL], progress=True)
         record["tests"][name] = {key: {"n": res["n"], "one_crop": stats["one_crop"],
                                        "default": stats["default"]}
                                  for key, stats in res["models"].items()}
@@ -102,6 +125,8 @@ def main() -> None:
     ap.add_argument("--batch-size", type=int, default=16)
     ap.add_argument("--threads", type=int, default=0)
     ap.add_argument("--seed", type=int, default=25)
+    ap.add_argument("--every", type=int, default=1, help="evaluate every N-th test row (the "
+                    "7 x 7 grid costs about 0.4 s a hologram and model)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     t0 = time.perf_counter()
@@ -113,7 +138,7 @@ def main() -> None:
             torch.set_num_threads(args.threads)
         train(config(args.out, args.crop, args.epochs, args.batch_size, args.threads, args.seed))
     else:
-        rec = evaluate(args.out, args.crop)
+        rec = evaluate(args.out, args.crop, args.every)
         print(f"sweep-trained tinygedanken-1 at epoch {rec['epochs_completed']}")
         print("| test bank | model | one-crop MAE (um) | one-crop max (um) | 7 x 7 median MAE "
               "(um) | 7 x 7 max (um) |\n| --- | --- | --- | --- | --- | --- |")

@@ -188,7 +188,7 @@ def adapt(frames: tuple[str, ...], setup_path: str, out: str, base: str, z_range
           as_json: bool) -> None:
     """Bring a learned Z model to your instrument from your own FRAMES: their object waves,
     refocused by known dz and put back into the frames, labelled by each frame's Talbot Z plus
-    dz, fine-tune MODEL (about 20-25 min for one 1024 px frame on two CPU cores). Use the result
+    dz, fine-tune MODEL (300 epochs at 4-4.5 s an epoch on two free CPU cores). Use the result
     with `holopose focus --method OUT` or `pose --z-method OUT`."""
     from pathlib import Path
 

@@ -45,8 +45,10 @@ STATE_FORMAT = "holopose-adapt-1"
 
 @dataclass(frozen=True)
 class AdaptConfig:
-    """What an adaptation does (defaults: about 20-25 min for one 1024 x 1024 frame on two CPU
-    cores, most of it the fine-tuning).
+    """What an adaptation does (defaults: about 20-25 min for one 1024 x 1024 frame on two free
+    CPU cores, estimated from the network's 4-4.5 s an epoch; 83 min measured on a shared
+    machine). Adapt on several frames at different X, Y and alpha: one frame teaches its scene,
+    not the instrument (docs: Adapt a learned Z).
 
     Attributes:
         base: the model to start from (a shipped name or a path).
@@ -406,7 +408,8 @@ def adapt_model(frames: Sequence[Any], setup: SetUp, out: str | os.PathLike[str]
                    for n, d, z, s in zip(names, digests, zs, sigmas)],
         "labels": "each frame's Talbot Z (its set-up's dot model) plus the dz of its copy",
         "copies_per_frame": config.copies, "validation_copies_per_frame": len(val_labels),
-        "margin_px": margin, "calibration": calibration_note, "base": str(config.base), "config": dataclasses.asdict(config),
+        "margin_px": margin, "calibration": calibration_note, "base": str(config.base),
+        "config": dataclasses.asdict(config),
         "check": check, "git_commit": git_commit(),
         "note": ("trained, calibrated and checked on refocused copies of these frames only: "
                  "the check is not an independent test of the instrument")}

@@ -99,14 +99,15 @@ class ZEstimate(float):
                                     else None)}
 
 
-_MODEL_CACHE: dict[tuple[str, int | None], Any] = {}
+_MODEL_CACHE: dict[tuple[str, tuple[int | None, ...]], Any] = {}
 
 
 def _model(method: str):
     from holopose.models.store import load_model, model_paths
-    # A model file may be rewritten (a resumed or repeated adaptation): key on its mtime.
-    weights = model_paths(method)[0]
-    key = (method, weights.stat().st_mtime_ns if weights.exists() else None)
+    # A model's files may be rewritten (a resumed or repeated adaptation, a model card that
+    # gains its crop spread): key on both files' mtimes.
+    stamps = tuple(p.stat().st_mtime_ns if p.exists() else None for p in model_paths(method))
+    key = (method, stamps)
     if key not in _MODEL_CACHE:
         _MODEL_CACHE[key] = load_model(method)
     return _MODEL_CACHE[key]
