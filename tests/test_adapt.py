@@ -164,3 +164,25 @@ def test_the_adapt_command(tmp_path):
                                      str(tmp_path / "m"), "--json"], catch_exceptions=False)
     assert focus.exit_code == 0, focus.output
     assert json.loads(focus.output.strip().splitlines()[-1])["method"] == str(tmp_path / "m")
+
+
+def test_a_model_card_rewritten_in_the_same_process_is_read_again(tmp_path):
+    import os
+    import shutil
+
+    from holopose.models.store import model_paths, shipped_models
+    weights, meta = model_paths(shipped_models()[DEFAULT_Z_MODEL])
+    shutil.copy(weights, tmp_path / "m.safetensors")
+    shutil.copy(meta, tmp_path / "m.json")
+    holo = _frame(SETUP, 20.0, noise=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        first = hp.estimate_z(holo, SETUP, method=str(tmp_path / "m"))
+        card = json.loads((tmp_path / "m.json").read_text())
+        card["crop_spread_um"] = {"median": 1e-4, "p95": 1e-4, "shape": [512, 512], "grid": 7}
+        (tmp_path / "m.json").write_text(json.dumps(card))
+        stat = (tmp_path / "m.json").stat()
+        os.utime(tmp_path / "m.json", ns=(stat.st_atime_ns, stat.st_mtime_ns + 10**9))
+        second = hp.estimate_z(holo, SETUP, method=str(tmp_path / "m"))
+    assert first.spread_limit_um == float("inf")   # the shipped card's spread is for 1024 px
+    assert second.spread_limit_um == pytest.approx(2e-4) and second.crops_disagree
