@@ -32,7 +32,7 @@ import torch
 from holopose.focus.estimate import DEFAULT_Z_MODEL, estimate_z
 from holopose.optics._checks import as_real_image
 from holopose.optics.refocus import HologramRefocus
-from holopose.optics.setup import SetUp
+from holopose.optics.setup import SetUp, atomic_write_bytes
 
 __all__ = ["AdaptConfig", "AdaptResult", "adapt_model", "remap_z_range"]
 
@@ -153,9 +153,7 @@ def _frame_digest(img: torch.Tensor) -> str:
 
 
 def _atomic_json(path: Path, data: dict[str, Any]) -> None:
-    tmp = path.with_name("." + path.name + ".part")
-    tmp.write_text(json.dumps(data, indent=2, default=str))
-    os.replace(tmp, path)
+    atomic_write_bytes(path, json.dumps(data, indent=2, default=str).encode())
 
 
 def _labels(frames: list[torch.Tensor], setup: SetUp, progress: bool

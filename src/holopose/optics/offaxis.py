@@ -15,8 +15,8 @@ from holopose.optics.setup import SetUp
 from holopose.optics.wavefront import (curvature_centre, curvature_phase, pupil_phase,
                                       remove_aberrations, remove_curvature)
 
-__all__ = ["CarrierPeak", "NoCarrierError", "detect_carrier", "sideband_filter", "demodulate",
-           "FocusedSideband", "sideband_crop_shape", "REDUCTION"]
+__all__ = ["CarrierPeak", "NoCarrierError", "detect_carrier", "sideband_filter", "pixel_transfer",
+           "demodulate", "FocusedSideband", "sideband_crop_shape", "REDUCTION"]
 
 
 class NoCarrierError(ValueError):
@@ -423,6 +423,12 @@ def demodulate(hologram: Any, setup: SetUp, *, carrier_cpp: tuple[float, float] 
     return field
 
 
+def pixel_transfer(fy: torch.Tensor, fx: torch.Tensor, fill_factor: float) -> torch.Tensor:
+    """The pixels' transfer function sinc(ff fy) sinc(ff fx) at hologram frequencies
+    (cycles/px, broadcasting), floored at 0.05 so that dividing by it stays bounded."""
+    return (torch.sinc(fill_factor * fy) * torch.sinc(fill_factor * fx)).clamp_min(0.05)
+
+
 def _sideband(holo: torch.Tensor, carrier: tuple[float, float], radius: float,
               out_shape: tuple[int, int], edge: float, fill_factor: float = 0.0
               ) -> torch.Tensor:
@@ -432,8 +438,7 @@ def _sideband(holo: torch.Tensor, carrier: tuple[float, float], radius: float,
     if fill_factor > 0:
         fy = torch.fft.fftfreq(h, device=holo.device).reshape(-1, 1)
         fx = torch.fft.fftfreq(w, device=holo.device).reshape(1, -1)
-        mtf = torch.sinc(fill_factor * fy) * torch.sinc(fill_factor * fx)
-        spec = spec / mtf.clamp_min(0.05)
+        spec = spec / pixel_transfer(fy, fx, fill_factor)
     kx, ky = round(carrier[0] * w), round(carrier[1] * h)
     # Bring the carrier bin to DC, then keep the (oh, ow) block of frequencies around it.
     spec = torch.roll(spec, shifts=(-ky, -kx), dims=(-2, -1))
@@ -512,8 +517,7 @@ class FocusedSideband:
         fx_h = cols.double().reshape(1, -1) / w
         fill = setup.camera.fill_factor
         if fill > 0:
-            mtf = torch.sinc(fill * fy_h) * torch.sinc(fill * fx_h)
-            filt = filt / mtf.clamp_min(0.05)
+            filt = filt / pixel_transfer(fy_h, fx_h, fill)
         self.gain = (filt * (oh * ow) / (h * w)).to(torch.complex64)
         # Object-space frequencies of the block's bins, cycles/um (exact sub-bin carrier).
         fo_y = (jy.double().reshape(-1, 1) / h - self.dy) / setup.pixel_um

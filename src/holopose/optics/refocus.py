@@ -28,7 +28,7 @@ from typing import Any, Sequence
 import torch
 
 from holopose.optics._checks import as_real_image, check_finite_number
-from holopose.optics.offaxis import detect_carrier, sideband_filter
+from holopose.optics.offaxis import detect_carrier, pixel_transfer, sideband_filter
 from holopose.optics.propagate import transfer_function
 from holopose.optics.setup import SetUp
 from holopose.optics.wavefront import curvature_centre, curvature_phase
@@ -77,7 +77,7 @@ class HologramRefocus:
         fill = setup.camera.fill_factor
         fy = torch.fft.fftfreq(h, device=dev, dtype=torch.float64).reshape(-1, 1)
         fx = torch.fft.fftfreq(w, device=dev, dtype=torch.float64).reshape(1, -1)
-        mtf = (torch.sinc(fill * fy) * torch.sinc(fill * fx)).clamp_min(0.05) if fill > 0 \
+        mtf = pixel_transfer(fy, fx, fill) if fill > 0 \
             else torch.ones((h, w), dtype=torch.float64, device=dev)
         self._mtf = torch.roll(mtf, shifts=(-self._k[0], -self._k[1]), dims=(0, 1))
         band = torch.roll(spec, shifts=(-self._k[0], -self._k[1]), dims=(0, 1)) * self._mask
@@ -94,6 +94,7 @@ class HologramRefocus:
         self._curv = torch.polar(torch.ones_like(curv), curv)
         # The recorded wave s (camera plane, as the pixels saw it) and the object wave before
         # the pixels' blur and with the curvature taken out, padded against wrap-around.
+        self._band = band * self._mask  # what a copy's side band is compared with
         self._wave = torch.fft.ifft2(band) * self._ramp.conj()
         flat = torch.fft.ifft2(band / self._mtf) * self._ramp.conj() * self._curv.conj()
         self._pad = self.margin_px(_max_pad_dz_um(setup, (h, w)))
@@ -133,7 +134,7 @@ class HologramRefocus:
         # Back to the camera plane as recorded: curvature, carrier remainder, pixels' blur.
         band_new = torch.fft.fft2(moved * self._curv * self._ramp) * self._mtf * self._mask
         wave_new = torch.fft.ifft2(band_new) * self._ramp.conj()
-        delta_band = band_new - torch.fft.fft2(self._wave * self._ramp) * self._mask
+        delta_band = band_new - self._band
         delta = torch.roll(delta_band, shifts=self._k, dims=(0, 1))
         fringes = 2 * torch.fft.ifft2(delta).real
         own = (wave_new.abs() ** 2 - self._wave.abs() ** 2) / self._ref
