@@ -1,8 +1,8 @@
 """`holopose adapt` on simulated instruments the shipped model never saw: the learned Z before
 and after, on held-out frames of each instrument (issue 25, item 2).
 
-    python benchmarks/adapt_instruments.py [--instruments real-look random-0] [--epochs 300]
-        [--test 24] [--seed 1] [--out runs/adapt-bench]
+    python benchmarks/adapt_instruments.py [--instruments real-look random-0] [--frames 1]
+        [--copies 240] [--epochs 300] [--test 24] [--seed 1] [--out runs/adapt-bench]
 
 Each instrument is the default set-up with real-frame effects (``benchmarks/dot_calibration.py``'s
 instruments: relief dots with rims, the measured envelope, dust, 1 rad of spherical aberration
@@ -10,8 +10,10 @@ and 0.6 rad of astigmatism; "random-k" draws its dot model) working at Z = ``--z
 the reference instrument). The set-up given to adapt is the instrument's own (a calibration
 assumed exact: the labels' error is then the Talbot Z's, about 0.1 um).
 
-Adaptation: one frame (``--frames``) at Z0, X, Y, alpha and the tilt drawn at random, adapted
-with the default options (``AdaptConfig``; ``--epochs`` to shorten). Test: ``--test`` frames of
+Adaptation: ``--frames`` frames (default one) at Z0, X, Y, alpha and the tilt drawn at random,
+adapted with the default options (``AdaptConfig``; ``--copies`` per frame and ``--epochs`` to
+change them: several frames with fewer copies each keep the training set's size). Test:
+``--test`` frames of
 the same instrument at other X, Y, alpha, tilt and noise, Z uniform in Z0 +- 60 um (inside the
 Talbot Z's +-180 um window), never seen
 by the adaptation. For the shipped default model (before) and the adapted one (after): MAE, max,
@@ -53,10 +55,14 @@ def run(name: str, setup: hp.SetUp, args: argparse.Namespace) -> list[dict]:
     adapt_frames = [hp.simulate_hologram(setup, _pose(rng, length, args.z0), seed=1000 + k)
                     for k in range(args.frames)]
     t0 = time.perf_counter()
-    config = AdaptConfig(epochs=args.epochs, threads=args.threads, seed=args.seed)
+    config = AdaptConfig(epochs=args.epochs, copies=args.copies, threads=args.threads,
+                         seed=args.seed)
     res = adapt_model(adapt_frames, setup, args.out / name, config, progress=True)
     adapt_s = time.perf_counter() - t0
     rows = []
+    # The test frames have their own random stream: runs with other --frames or --copies are
+    # tested on the same held-out frames.
+    rng = np.random.default_rng([args.seed, sum(map(ord, name)), 7])
     for k in range(args.test):
         z_true = float(rng.uniform(args.z0 - 60, args.z0 + 60))
         pose = _pose(rng, length, z_true)
@@ -67,7 +73,8 @@ def run(name: str, setup: hp.SetUp, args: argparse.Namespace) -> list[dict]:
                "talbot": _measure(holo, setup, "talbot", z_true)}
         rows.append(row)
     summary = {"instrument": name, "adapt_seconds": adapt_s, "result": res.to_dict(),
-               "epochs": args.epochs, "frames": args.frames, "seed": args.seed}
+               "epochs": args.epochs, "frames": args.frames, "copies": args.copies,
+               "seed": args.seed}
     with (args.out / "results.jsonl").open("a") as fh:
         fh.write(json.dumps({"summary": summary, "rows": rows}) + "\n")
     return rows
@@ -95,6 +102,8 @@ def main() -> None:
     ap.add_argument("--instruments", nargs="*", default=["real-look", "random-0"])
     ap.add_argument("--frames", type=int, default=1, help="adaptation frames per instrument")
     ap.add_argument("--test", type=int, default=24, help="held-out test frames per instrument")
+    ap.add_argument("--copies", type=int, default=AdaptConfig().copies,
+                    help="refocused training copies per adaptation frame")
     ap.add_argument("--epochs", type=int, default=AdaptConfig().epochs)
     ap.add_argument("--threads", type=int, default=0)
     ap.add_argument("--z0", type=float, default=110.0)

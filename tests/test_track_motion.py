@@ -147,6 +147,85 @@ def test_without_the_period_check_a_three_period_jump_would_be_output(canvas):
         3 * P, abs=0.05)
 
 
+def test_the_check_ahead_and_the_lean_product_change_no_pose(canvas, monkeypatch):
+    """The tracker's two shortcuts for speed (the period check's contrast on a worker thread
+    from the predicted Z, and the lean lobe product of a tracked frame) give the poses of the
+    plain path: to the bit without the lean product, within picometres with it (its noise
+    floor and Newton-step scales come from earlier frames)."""
+    import holopose.pattern.lobes as lobes
+    v = 0.7 * P
+    pos = [(-50 + v * k, -30 + 0.4 * v * k) for k in range(10)]
+    plain_measure = lobes.LobeMeter._measure
+
+    def never_lean(self, *a, **k):
+        return plain_measure(self, *a, **{**k, "lean": False})
+    runs = {}
+    for ahead, lean in ((False, False), (True, False), (True, True)):
+        if not lean:
+            monkeypatch.setattr(lobes.LobeMeter, "_measure", never_lean)
+        else:
+            monkeypatch.setattr(lobes.LobeMeter, "_measure", plain_measure)
+        tracker, out = _track(canvas, pos, check_ahead=ahead)
+        assert [r.mode for r in out].count("track") >= 8
+        runs[ahead, lean] = np.array([(r.x_um, r.y_um, r.z_um, r.sigma_xy_um) for r in out])
+        if ahead:
+            assert tracker._pool is not None     # the worker did run
+        state = tracker.meter.lobes._lean
+        assert (state["turn"] >= 7) == lean      # lean products were measured, or none
+    np.testing.assert_array_equal(runs[True, False], runs[False, False])
+    np.testing.assert_allclose(runs[True, True][:, :3], runs[False, False][:, :3], atol=1e-4)
+    np.testing.assert_allclose(runs[True, True][:, 3], runs[False, False][:, 3], rtol=0.5)
+
+
+def test_period_check_takes_a_contrast_computed_ahead(canvas):
+    """The verdict from a contrast image computed beforehand is the verdict computed inside,
+    and a three-period shift is still a slip."""
+    from holopose.optics._checks import as_real_image
+    from holopose.track.periodcheck import PeriodCheck
+    tracker, out = _track(canvas, [(0.0, 0.0), (0.5, 0.2)])
+    r = out[-1]
+    assert r.mode == "track"
+    img = as_real_image(canvas.frame(X0 + 0.5, Y0 + 0.2, 5.0, seed=1))
+    check = PeriodCheck(SMALL, SMALL.shape)
+    lm = tracker.meter.lobes.measure(img, lattice=(tracker._last.gx, tracker._last.gy,
+                                                   tracker._last.tilt), z_prior_um=r.z_um)
+    kw = dict(z_um=lm.z_um, g=tuple(np.asarray(g) for g in lm.g),
+              tilt_cpp=np.asarray(lm.tilt_cpp))
+    contrast = check.contrast(img, lm.z_um + 0.3, lm.tilt_cpp)
+    for dx in (0.0, 3 * P):
+        inside = check.check(img, x_um=r.x_um + dx, y_um=r.y_um, **kw)
+        ahead = check.check(img, x_um=r.x_um + dx, y_um=r.y_um, contrast=contrast, **kw)
+        assert inside.ok == ahead.ok == (dx == 0.0)
+        assert inside.shift == ahead.shift
+        assert ahead.correlation == pytest.approx(inside.correlation, abs=0.02)
+
+
+def test_valid_correlations_match_a_direct_sum():
+    from holopose.track.periodcheck import _valid_correlations
+    rng = np.random.default_rng(3)
+    image = (rng.random((31, 27)) > 0.5).astype(float)
+    k1, k2 = rng.normal(size=(9, 8)), rng.normal(size=(9, 8))
+    got = _valid_correlations(image, k1, k2)
+    for k, g in zip((k1, k2), got):
+        want = np.array([[np.sum(image[a:a + 9, b:b + 8] * k) for b in range(20)]
+                         for a in range(23)])
+        np.testing.assert_allclose(g, want, atol=1e-10)
+
+
+def test_switch_interval_is_set_for_a_block_and_restored():
+    import sys
+    from holopose.track.run import switch_interval
+    before = sys.getswitchinterval()
+    with switch_interval(0.0007):
+        assert sys.getswitchinterval() == pytest.approx(0.0007)
+    assert sys.getswitchinterval() == before
+    with switch_interval(None):
+        assert sys.getswitchinterval() == before
+    with pytest.raises(ValueError, match="switch interval"):
+        with switch_interval(0.0):
+            pass
+
+
 def test_rotation_is_predicted(canvas):
     """A steady rotation of 0.03 rad a frame (beyond the old 0.02 limit) is tracked."""
     poses = [hp.Pose(x_um=X0, y_um=Y0, z_um=3.0, alpha_rad=ALPHA + 0.03 * k) for k in range(6)]

@@ -49,6 +49,10 @@ CODE_ORDERS: tuple[tuple[float, float], ...] = (
     (1 / 3, 0), (-1 / 3, 0), (2 / 3, 0), (-2 / 3, 0),
     (0, 1 / 3), (0, -1 / 3), (0, 2 / 3), (0, -2 / 3))
 
+#: The code-period lobes a tracked frame needs (their phases give the position modulo three
+#: periods).
+TRACK_CODE_ORDERS: tuple[tuple[float, float], ...] = ((1 / 3, 0), (0, 1 / 3))
+
 #: Lobes weaker than this many times the noise floor are not used.
 MIN_SNR = 8.0
 
@@ -186,6 +190,7 @@ class LobeMeter:
         wx = torch.cos(math.pi * self.u / w) ** 2
         wy = torch.cos(math.pi * self.v / h) ** 2
         self.window = (wy[:, None] * wx[None, :]).float()
+        self._wx, self._wy = wx.float(), wy.double()
         # A curved set-up's side band is a chirp: each lobe's sum over the window then loses
         # most of its magnitude (the weak code-period lobes sink into the noise). The frame
         # times exp(-i psi) has a flat side band again; the zero order and the conjugate band,
@@ -219,6 +224,9 @@ class LobeMeter:
                                       / ((2 if setup.reflection else 1) * setup.pixel_um))
         self.noise_probes = self._noise_probes()
         self.dot_pair_phase = self._dot_pair_phases()
+        # What a lean product (a tracked frame) reuses: the fine lobes' spatial variances and
+        # the noise probes' powers of earlier frames, each refreshed in turn.
+        self._lean: dict[str, Any] | None = None
 
     def _dot_pair_phases(self) -> dict[tuple[float, float], float]:
         """2 arg of the dot's spectrum at each lobe order: what a pair sum holds besides Z.
@@ -247,7 +255,8 @@ class LobeMeter:
         return self._dechirp
 
     # ------------------------------------------------------------------ DFT machinery
-    def _dft(self, wimg: torch.Tensor, f: np.ndarray, plain: np.ndarray | None = None
+    def _dft(self, wimg: torch.Tensor, f: np.ndarray, plain: np.ndarray | None = None,
+             second: bool | int = True, *, raw_mean: float | None = None
              ) -> tuple[np.ndarray, tuple[np.ndarray, ...], np.ndarray]:
         """Windowed DFT of the frame, phase referenced to the centre pixel, in one product.
 
@@ -255,6 +264,12 @@ class LobeMeter:
             wimg: the windowed frame (H, W), real (a curved set-up's de-chirp is in the kernels).
             f: K frequencies (K, 2) = (fx, fy), cycles/px, with their moments.
             plain: J more frequencies (J, 2) without moments.
+            second: also the second moments; an index q: Myy of every frequency (it needs
+                no more columns) but Mxx of frequency q only (NaN elsewhere), a product about
+                a fifth narrower.
+            raw_mean: ``wimg`` is the raw frame and this its mean: the window (separable) and
+                the mean's removal go into the kernels and the product's rows, which spares
+                three passes over the frame (a tracked frame).
 
         Returns:
             A (K,), the moments (Mx, My, Mxx, Myy) (K,) each -- sums of the windowed frame
@@ -274,12 +289,20 @@ class LobeMeter:
             ay = ay - self._psi_y[None, :]
         cx, sx = torch.cos(ax).float(), torch.sin(ax).float()
         u, u2 = self.u32, self.u32 * self.u32
-        cols = [cx, sx, cx[:k] * u, sx[:k] * u, cx[:k] * u2, sx[:k] * u2]
+        only = None if isinstance(second, bool) else int(second)
+        xx = slice(None, k) if only is None else slice(only, only + 1)
+        cols = [cx, sx, cx[:k] * u, sx[:k] * u, cx[xx] * u2, sx[xx] * u2]
         kernel = torch.cat(cols, 0).T.contiguous()
         n = k + j
-        # Column blocks (cos, sin) of each sum: n, n, k, k, k, k wide.
-        edges = np.cumsum([0, n, n, k, k, k, k])
-        rows = (wimg @ kernel).double()                               # (H, 2(K+J) + 4K)
+        kx = k if only is None else 1
+        # Column blocks (cos, sin) of each sum: n, n, k, k, kx, kx wide.
+        edges = np.cumsum([0, n, n, k, k, kx, kx])
+        if raw_mean is None:
+            rows = (wimg @ kernel).double()                           # (H, 2(K+J) + 4K)
+        else:
+            kernel = kernel * self._wx[:, None]
+            rows = ((wimg @ kernel).double() - raw_mean * kernel.sum(0).double()) \
+                * self._wy[:, None]
 
         def block(b: int) -> torch.Tensor:
             (c0, c1), (s0, s1) = edges[2 * b:2 * b + 2], edges[2 * b + 1:2 * b + 3]
@@ -290,8 +313,11 @@ class LobeMeter:
         ru, ruu = block(1), block(2)
         v = self.v[:, None]
         eyk, rk = ey[:, :k], r[:, :k]
-        moments = ((eyk * ru).sum(0).numpy(), (eyk * v * rk).sum(0).numpy(),
-                   (eyk * ruu).sum(0).numpy(), (eyk * v * v * rk).sum(0).numpy())
+        mxx = (ey[:, xx] * ruu).sum(0).numpy()
+        if only is not None:
+            mxx = np.where(np.arange(k) == only, mxx[0], np.nan + 0j)
+        moments = ((eyk * ru).sum(0).numpy(), (eyk * v * rk).sum(0).numpy(), mxx,
+                   (eyk * v * v * rk).sum(0).numpy())
         return a[:k], moments, a[k:]
 
     def _noise_probes(self) -> np.ndarray:
@@ -409,13 +435,22 @@ class LobeMeter:
     def _measure(self, img: torch.Tensor, t0: float, lattice: tuple[Any, Any, Any] | None,
                  z_prior_um: float | None, iterations: int | None, code_lobes: bool | None,
                  *, z_range_um: tuple[float, float] | None = None,
-                 code_phases: bool = False) -> LobeMeasurement:
-        """:meth:`measure` on a frame already checked and converted (float32 (H, W))."""
+                 code_phases: bool = False, lean: bool = False) -> LobeMeasurement:
+        """:meth:`measure` on a frame already checked and converted (float32 (H, W)).
+
+        ``lean`` (a tracked frame: a lattice guess, one step, ``code_phases``): a product
+        about half as wide. Only the two code-period lobes whose phases a tracker uses are
+        measured; of the noise probes one a frame, in turn, the noise floor being the mean
+        power of the latest value of each; of the fine lobes' x variances (the Newton step's
+        scale) one a frame, in turn, the others kept from earlier frames (the y variances
+        cost nothing and are all measured). A frame measured without ``lean`` sets all of
+        them; until one has, ``lean`` is ignored.
+        """
         if tuple(img.shape) != self.shape:
             raise ValueError(f"the frame is {img.shape[0]} x {img.shape[1]} px, this meter "
                              f"measures {self.shape[0]} x {self.shape[1]} px frames")
-        wimg = (img - img.mean()) * self.window
         if lattice is None:
+            wimg = (img - img.mean()) * self.window
             chirp = self.dechirp
             found = self._search(wimg if chirp is None else wimg * chirp)
             if isinstance(found, str):
@@ -434,6 +469,17 @@ class LobeMeter:
 
         fine = np.array(((0, 0),) + FINE_ORDERS, dtype=np.float64)
         code = np.array(CODE_ORDERS) if (use_code or code_phases) else np.zeros((0, 2))
+        state = self._lean
+        lean = (lean and early_code and steps == 1 and state is not None
+                and len(state["var"]) == len(fine) and len(self.noise_probes) > 0)
+        if lean:
+            code = np.array(TRACK_CODE_ORDERS, dtype=np.float64)
+            turn_lobe = state["turn"] % len(fine)
+            turn_probe = state["turn"] % len(self.noise_probes)
+            state["turn"] += 1
+        if lattice is not None:
+            # A lean product takes the raw frame (the window in its kernels).
+            wimg = img if lean else (img - img.mean()) * self.window
         it = 0
         while it < steps:
             it += 1
@@ -442,13 +488,20 @@ class LobeMeter:
             # evaluates the code lobes and the noise once, after it has converged.
             plain = self.noise_probes if lattice is not None and not len(code) else None
             if early_code:
+                probes = (self.noise_probes[turn_probe:turn_probe + 1] if lean
+                          else self.noise_probes)
                 plain = np.concatenate([self.carrier + tilt + code[:, :1] * g1
-                                        + code[:, 1:] * g2, self.noise_probes])
-            a, (mx, my, mxx, myy), a_plain = self._dft(wimg, f, plain)
+                                        + code[:, 1:] * g2, probes])
+            a, (mx, my, mxx, myy), a_plain = self._dft(
+                wimg, f, plain, second=turn_lobe if lean else True,
+                raw_mean=float(img.mean()) if lean else None)
             # Newton on the phase of the lobe: Im(M/A) = 2 pi delta var, var the lobe's own
             # spatial variance (window times illumination times pattern), not the window's.
             cx, cy = mx / a, my / a
             var = np.stack([(mxx / a).real - cx.real ** 2, (myy / a).real - cy.real ** 2], 1)
+            if lean:
+                var[:, 0] = np.where(np.arange(len(fine)) == turn_lobe, var[:, 0],
+                                     state["var"][:, 0])
             var = np.clip(var, 0.05 * np.array(self.m2), 2 * np.array(self.m2))
             step = np.stack([cx.imag, cy.imag], 1) / (2 * np.pi * var)
             step = np.clip(step, -2e-3, 2e-3)
@@ -476,7 +529,15 @@ class LobeMeter:
         a = np.concatenate([a, a_plain[:len(code)]])
         f = np.concatenate([f, fc])
         probes = a_plain[len(code):]
-        noise = float(np.sqrt(np.mean(np.abs(probes) ** 2))) if len(probes) else math.nan
+        if lean:
+            state["power"][turn_probe] = float(np.abs(probes[0]) ** 2)
+            state["var"] = var
+            noise = float(np.sqrt(np.mean(state["power"])))
+        else:
+            noise = float(np.sqrt(np.mean(np.abs(probes) ** 2))) if len(probes) else math.nan
+            if len(probes) == len(self.noise_probes) and len(probes):
+                self._lean = {"var": var, "power": np.abs(probes) ** 2,
+                              "turn": 0 if state is None else state["turn"]}
         mag = np.abs(a)
         snr = mag / noise if math.isfinite(noise) and noise > 0 else np.full_like(mag, np.inf)
         fund_snr = float(snr[1:5].min())
@@ -513,11 +574,11 @@ class LobeMeter:
         positive = [o for o in map(tuple, orders) if (o[0] > 0 or (o[0] == 0 and o[1] > 0))]
         rows, lobe_pairs = [], []
         for o in positive:
+            if not use_code and (abs(o[0]) % 1 > 1e-6 or abs(o[1]) % 1 > 1e-6):
+                continue    # measured for their phases only (code_phases)
             i, j = pair(o)
             if snr[i] < MIN_SNR or snr[j] < MIN_SNR:
                 continue
-            if not use_code and (abs(o[0]) % 1 > 1e-6 or abs(o[1]) % 1 > 1e-6):
-                continue    # measured for their phases only (code_phases)
             lobe_pairs.append((i, j))
             rows.append((phase[i] + phase[j] - self.dot_pair_phase.get(tuple(np.round(o, 6)), 0.0),
                          2 * kz[0] - kz[i] - kz[j],

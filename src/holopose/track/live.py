@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from holopose.optics.setup import SetUp
+from holopose.track.run import SWITCH_INTERVAL_S, switch_interval
 from holopose.track.tracker import Tracker
 
 __all__ = ["FrameQueue", "QueuedFrame", "PacedSource", "run_live", "latency_benchmark",
@@ -160,11 +161,11 @@ class PacedSource:
         try:
             for k in range(self.count):
                 due = start + k / self.fps
-                while True:
-                    left = due - time.perf_counter()
-                    if left <= 0 or self._stop.is_set():
-                        break
-                    time.sleep(min(left, 0.002) if left > 0.0005 else 0)
+                # One sleep a frame, as a camera driver's thread wakes once a frame: polling
+                # would take the interpreter from the tracker every few hundred us.
+                left = due - time.perf_counter()
+                if left > 0:
+                    self._stop.wait(left)
                 if self._stop.is_set():
                     break
                 self.late_ms.append((time.perf_counter() - due) * 1e3)
@@ -175,19 +176,28 @@ class PacedSource:
 
 
 def run_live(queue: FrameQueue, tracker: Tracker, *, publishers: Sequence[Any] = (),
-             sinks: Sequence[Any] = ()) -> dict[str, Any]:
+             sinks: Sequence[Any] = (), switch_interval_s: float | None = SWITCH_INTERVAL_S
+             ) -> dict[str, Any]:
     """Track the frames of a queue until it is closed and empty; publish every pose.
 
     Each record gets ``seq`` (0, 1, 2, ... without gaps: the records of this loop),
     ``frames_dropped`` (the queue's drop count when the frame was taken) and ``t_s`` = the
     frame's arrival (Unix time, s), so that a client computes its latency as its own clock
-    minus ``t_s`` (same host).
+    minus ``t_s`` (same host). The interpreter's thread switch interval is
+    ``switch_interval_s`` during the loop (:data:`holopose.track.run.SWITCH_INTERVAL_S`; None:
+    the process's own).
 
     Returns:
         frames tracked, the queue's statistics, the counts per mode, the re-measurements by
         reason, the tracker's time per frame (median, p99, max, ms) and the first tracked
         frame's number (``first_track_frame``, -1 if none).
     """
+    with switch_interval(switch_interval_s):
+        return _run_live(queue, tracker, publishers, sinks)
+
+
+def _run_live(queue: FrameQueue, tracker: Tracker, publishers: Sequence[Any],
+              sinks: Sequence[Any]) -> dict[str, Any]:
     seq = 0
     times: list[float] = []
     first_track = -1
@@ -259,6 +269,8 @@ def latency_benchmark(*, fps: float = 100.0, frames: int = 1000, queue_size: int
                       unique_frames: int = 400, setup: SetUp | None = None, seed: int = 0,
                       reread_every: int = 0, period_check: bool = True,
                       amplitude_um: float = 200.0, rest_s: float = 1.0,
+                      check_ahead: bool = True,
+                      switch_interval_s: float | None = SWITCH_INTERVAL_S,
                       progress: bool = True) -> dict[str, Any]:
     """Frame arrival to pose received, through the whole live path, on this machine.
 
@@ -276,6 +288,8 @@ def latency_benchmark(*, fps: float = 100.0, frames: int = 1000, queue_size: int
         reread_every: the tracker's periodic code re-read (0: none; each costs a full decode,
             tens of ms, which a live loop would do off the tracking thread; the per-frame
             period check guards against slips meanwhile).
+        check_ahead: the tracker's :class:`~holopose.track.Tracker` ``check_ahead``.
+        switch_interval_s: :func:`run_live`'s (None: the interpreter's own, 5 ms by default).
 
     Returns:
         The record of the last JSON line: ``p50_ms``, ``p99_ms``, ``max_ms`` over the frames
@@ -312,7 +326,8 @@ def latency_benchmark(*, fps: float = 100.0, frames: int = 1000, queue_size: int
     if progress:
         print(f"simulated {len(imgs)} frames of {s.shape[0]} x {s.shape[1]} px in {sim_s:.0f} s",
               file=sys.stderr, flush=True)
-    tracker = Tracker(s, reread_every=reread_every, period_check=period_check)
+    tracker = Tracker(s, reread_every=reread_every, period_check=period_check,
+                      check_ahead=check_ahead)
     for k in range(4):     # warm the meters (their grids, every path)
         tracker.update(imgs[n_rest + k], index=k)
     tracker.reset()
@@ -336,7 +351,8 @@ def latency_benchmark(*, fps: float = 100.0, frames: int = 1000, queue_size: int
         source = PacedSource(imgs, queue, fps=fps, order=order)
         t1 = time.perf_counter()
         source.start()
-        summary = run_live(queue, tracker, publishers=[server])
+        summary = run_live(queue, tracker, publishers=[server],
+                           switch_interval_s=switch_interval_s)
         source.join()
         wall = time.perf_counter() - t1
         server.close(timeout_s=5.0)
@@ -374,6 +390,9 @@ def latency_benchmark(*, fps: float = 100.0, frames: int = 1000, queue_size: int
         "source_late_ms": {"p99": float(np.percentile(late, 99)), "max": float(late.max())},
         "wall_s": wall, "simulate_s": sim_s, "torch_threads": torch.get_num_threads(),
         "reread_every": reread_every, "period_check": period_check,
+        "check_ahead": check_ahead,
+        "switch_interval_ms": (None if switch_interval_s is None
+                               else 1e3 * float(switch_interval_s)),
         "max_speed_um_per_frame": float(np.hypot(*np.diff(path[:, :2], axis=0).T).max()),
         "rest_frames": len([j for j in order if j < n_rest]),
     }

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
@@ -28,7 +29,8 @@ from holopose.pattern.code import dot_present
 from holopose.pattern.lattice import Lattice
 from holopose.pattern.reading import _thumbnails
 
-__all__ = ["PeriodCheck", "PeriodVerdict", "MIN_CORRELATION", "MIN_MARGIN", "REACH"]
+__all__ = ["PeriodCheck", "PeriodVerdict", "MIN_CORRELATION", "MIN_MARGIN", "REACH",
+           "CONTRAST_Z_TOLERANCE_UM"]
 
 #: Smallest correlation of the site contrasts with the layout at the tracked site.
 MIN_CORRELATION = 0.5
@@ -42,6 +44,10 @@ MIN_MARGIN = 0.03
 #: default set-up) in one frame beyond the motion model's prediction are caught; a larger one
 #: only by the tracker's periodic code re-read.
 REACH = 12
+#: Largest distance, um, between the Z a contrast image was focused at and the checked pose's
+#: Z: the dots' contrast changes little within it (their depth of focus is several um on the
+#: default set-up), so a contrast computed ahead from a predicted Z serves.
+CONTRAST_Z_TOLERANCE_UM = 1.0
 
 
 @dataclass(frozen=True)
@@ -96,8 +102,25 @@ class PeriodCheck:
                                      origin_px=(o_r + self.r0, o_c + self.c0))
         self.scale = n / self.focus.out_shape[1]
 
+    def contrast(self, img: torch.Tensor, z_um: float, tilt_cpp: Any) -> torch.Tensor:
+        """The patch's dot contrast in focus at ``z_um`` (float32, the focused grid): what
+        :meth:`check` samples. It needs no lattice, so a tracker can compute it from its
+        predicted Z and tilt while the frame's lobes are measured.
+
+        Args:
+            img: the frame, float32 (H, W), checked.
+            z_um: refocus distance, um.
+            tilt_cpp: the object wave's offset from the carrier (2,), cycles/px of the frame.
+        """
+        n = self.n
+        patch = img[self.r0:self.r0 + n, self.c0:self.c0 + n]
+        field = self.focus.field(None, z_um, tilt_cpp=tuple(float(t) for t in tilt_cpp),
+                                 block=self.focus._spectrum(patch.contiguous()))
+        return _contrast(field.values)
+
     def check(self, img: torch.Tensor, *, x_um: float, y_um: float, z_um: float,
-              g: tuple[np.ndarray, np.ndarray], tilt_cpp: np.ndarray) -> PeriodVerdict:
+              g: tuple[np.ndarray, np.ndarray], tilt_cpp: np.ndarray,
+              contrast: torch.Tensor | None = None) -> PeriodVerdict:
         """Check a tracked pose on its frame.
 
         Args:
@@ -107,12 +130,10 @@ class PeriodCheck:
             z_um: its refocus distance, um.
             g: the lattice vectors along pattern +x and +y, cycles/px of the frame.
             tilt_cpp: the object wave's offset from the carrier, cycles/px of the frame.
+            contrast: :meth:`contrast` of this frame, already computed (at a Z within
+                :data:`CONTRAST_Z_TOLERANCE_UM` of ``z_um``); None computes it here.
         """
-        n = self.n
-        patch = img[self.r0:self.r0 + n, self.c0:self.c0 + n]
-        field = self.focus.field(None, z_um, tilt_cpp=tuple(float(t) for t in tilt_cpp),
-                                 block=self.focus._spectrum(patch.contiguous()))
-        image = _contrast(field.values)
+        image = self.contrast(img, z_um, tilt_cpp) if contrast is None else contrast
         p = self.setup.pattern.period_um
         ic, jc = round(x_um / p), round(y_um / p)
         phases = (2 * math.pi * (x_um / p - ic), 2 * math.pi * (y_um / p - jc))
@@ -128,37 +149,54 @@ class PeriodCheck:
         v = np.where(ok, (t - values.mean()) / values.std(), 0.0)
         r = self.reach
         rows, cols = t.shape
-        # The layout over the thumbnail's sites extended by the reach, then every shift as a
-        # window of it: (2r + 1, 2r + 1, rows, cols), shift (dj, di) at [dj + r, di + r].
+        # The layout over the thumbnail's sites extended by the reach; every shift is a window
+        # of it: one valid cross-correlation with the site mask and with the contrasts gives,
+        # at [dj + r, di + r], the layout's mean and its covariance with the contrasts over
+        # the sites of shift (di, dj).
         i = ic + m_min + np.arange(-r, cols + r)
         j = jc + n_min + np.arange(-r, rows + r)
         layout = dot_present(i[None, :], j[:, None], self.setup.pattern.code_bits)
-        e = np.lib.stride_tricks.sliding_window_view(layout.astype(np.float64),
-                                                     (rows, cols))
-        okf = ok.astype(np.float64)
-        mean_e = np.einsum("abrc,rc->ab", e, okf) / count
-        var_e = np.einsum("abrc,rc->ab", e, okf) / count - mean_e ** 2   # e is 0/1
-        cov = np.einsum("abrc,rc->ab", e, v) / count
-        c = np.where(var_e > 0, cov / np.sqrt(np.clip(var_e, 1e-12, None)), 0.0)
-        corr = {(di, dj): float(c[dj + r, di + r]) for di in range(-r, r + 1)
-                for dj in range(-r, r + 1)}
+        mean_e, cov = _valid_correlations(layout.astype(np.float64), ok.astype(np.float64), v)
+        mean_e, cov = mean_e / count, cov / count
+        var_e = mean_e - mean_e ** 2                                      # e is 0/1
+        # Rounded: shifts whose windows hold the same layout score the same, to the bit.
+        c = np.round(np.where(var_e > 1e-12, cov / np.sqrt(np.clip(var_e, 1e-12, None)), 0.0),
+                     9)
+        # Shifts in the order (di, dj), di first: the first of equal scores wins, as in a scan.
+        c = c.T
         # The contrast image's sign is arbitrary (dark or bright dots): the strongest
         # correlation, of either sign, sets it.
-        sign = math.copysign(1.0, corr[max(corr, key=lambda k: abs(corr[k]))])
-        score = {k: sign * c for k, c in corr.items()}
-        best = max(score, key=score.get)
-        here = score[(0, 0)]
-        other = max(c for k, c in score.items() if k != (0, 0))
-        margin = here - other
+        score = math.copysign(1.0, float(c.flat[int(np.argmax(np.abs(c)))])) * c
+        k = int(np.argmax(score))
+        best = (k // score.shape[1] - r, k % score.shape[1] - r)
+        here = float(score[r, r])
+        others = score.copy()
+        others[r, r] = -np.inf
+        margin = here - float(others.max())
         if best != (0, 0):
             return PeriodVerdict(False, best, here, margin, count,
                                  f"period slip: the code bits fit {best[0]:+d}, {best[1]:+d} "
-                                 f"periods away better ({score[best]:.2f} against {here:.2f})")
+                                 f"periods away better ({float(score.max()):.2f} against "
+                                 f"{here:.2f})")
         if here < MIN_CORRELATION or margin < MIN_MARGIN:
             return PeriodVerdict(False, best, here, margin, int(values.size),
                                  f"period check unsure: correlation {here:.2f}, margin "
                                  f"{margin:.2f} (need {MIN_CORRELATION}, {MIN_MARGIN})")
         return PeriodVerdict(True, (0, 0), here, margin, count)
+
+
+def _valid_correlations(image: np.ndarray, *kernels: np.ndarray) -> list[np.ndarray]:
+    """``sum(image[a + r, b + c] * kernel[r, c])`` over the kernel, for every (a, b) where it
+    fits inside ``image`` (valid cross-correlations, (H - h + 1, W - w + 1) each), through one
+    FFT of the image."""
+    h, w = kernels[0].shape
+    shape = image.shape
+    spec = np.fft.rfft2(image)
+    out = []
+    for k in kernels:
+        full = np.fft.irfft2(spec * np.conj(np.fft.rfft2(k, shape)), shape)
+        out.append(full[:shape[0] - h + 1, :shape[1] - w + 1])
+    return out
 
 
 def _contrast(values: torch.Tensor) -> torch.Tensor:

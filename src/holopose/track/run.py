@@ -1,9 +1,11 @@
 """`run_tracking`: a source's frames through a tracker into sinks and a live stream."""
 from __future__ import annotations
 
+import contextlib
 import math
+import sys
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from typing import Any
 
 import numpy as np
@@ -12,12 +14,42 @@ from holopose.track.records import blank_record
 from holopose.track.sources import Frame
 from holopose.track.tracker import Tracker
 
-__all__ = ["run_tracking"]
+__all__ = ["run_tracking", "switch_interval", "SWITCH_INTERVAL_S"]
+
+#: The interpreter's thread switch interval while frames are tracked, s (Python's default is
+#: 5 ms). A tracking loop has several threads that each need the interpreter briefly and
+#: promptly -- the camera's or a paced source's, the period check's worker
+#: (:class:`holopose.track.Tracker` ``check_ahead``), the stream's senders -- while the
+#: tracking thread runs Python between its numerical kernels. With 5 ms a waiting thread
+#: stalls for up to a frame: at 100 frames/s on the 2-core reference machine the latency's
+#: p99 was 30.5 ms with 5 ms and 11.1 ms with 0.5 ms (docs/guide/closing-a-loop.md).
+SWITCH_INTERVAL_S = 0.0005
+
+
+@contextlib.contextmanager
+def switch_interval(seconds: float | None = SWITCH_INTERVAL_S) -> Iterator[None]:
+    """Run a block with the interpreter's thread switch interval (``sys.setswitchinterval``)
+    set to ``seconds``, the previous value restored afterwards; None leaves it alone.
+
+    The setting is the whole process's: two loops that overlap in time in one process share
+    it (the first to end restores the value it found)."""
+    if seconds is None:
+        yield
+        return
+    if not (isinstance(seconds, (int, float)) and 0 < seconds <= 1):
+        raise ValueError(f"the switch interval must be in (0, 1] s, got {seconds!r}")
+    before = sys.getswitchinterval()
+    sys.setswitchinterval(float(seconds))
+    try:
+        yield
+    finally:
+        sys.setswitchinterval(before)
 
 
 def run_tracking(source: Iterable[Frame], tracker: Tracker, *, sinks: Sequence[Any] = (),
                  publishers: Sequence[Any] = (), max_frames: int | None = None,
-                 progress: bool = True, total: int | None = None) -> dict[str, Any]:
+                 progress: bool = True, total: int | None = None,
+                 switch_interval_s: float | None = SWITCH_INTERVAL_S) -> dict[str, Any]:
     """Track every frame of ``source``; write each pose to every sink and publisher.
 
     Args:
@@ -28,6 +60,8 @@ def run_tracking(source: Iterable[Frame], tracker: Tracker, *, sinks: Sequence[A
         max_frames: stop after this many frames.
         progress: show a progress bar with the tracking rate (frames/s).
         total: number of frames for the progress bar (default ``len(source)`` if known).
+        switch_interval_s: the interpreter's thread switch interval during the run
+            (:data:`SWITCH_INTERVAL_S`; None: the process's own).
 
     A frame the source could not read (or one a camera lost), or one the tracker refuses
     (another size, NaN), gives a record with mode "error" and a note, and the stream goes on.
@@ -47,12 +81,19 @@ def run_tracking(source: Iterable[Frame], tracker: Tracker, *, sinks: Sequence[A
     if max_frames is not None:
         total = min(total, max_frames) if total is not None else max_frames
     bar = tqdm(total=total, unit="frame", desc="track", disable=not progress)
+    t_start = time.perf_counter()
+    frames = iter(source)
+    with switch_interval(switch_interval_s):
+        return _run(frames, tracker, sinks, publishers, max_frames, bar, t_start)
+
+
+def _run(frames: Iterator[Frame], tracker: Tracker, sinks: Sequence[Any],
+         publishers: Sequence[Any], max_frames: int | None, bar: Any, t_start: float
+         ) -> dict[str, Any]:
     times: dict[str, list[float]] = {}
     errors: list[str] = []
     count = 0
-    t_start = time.perf_counter()
     track_s = 0.0
-    frames = iter(source)
     try:
         for frame in frames:
             if max_frames is not None and count >= max_frames:

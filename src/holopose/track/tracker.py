@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import math
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -35,7 +36,7 @@ from holopose.optics.setup import SetUp
 from holopose.pattern.tilt import ramp_tilt
 from holopose.pose.spectral import AbsoluteMeter, AbsoluteResult
 from holopose.track.motion import MotionModel
-from holopose.track.periodcheck import PeriodCheck
+from holopose.track.periodcheck import CONTRAST_Z_TOLERANCE_UM, PeriodCheck
 from holopose.track.records import POSE_COLUMNS, REMEASURE_REASONS
 
 __all__ = ["Tracker", "TrackedPose"]
@@ -155,6 +156,12 @@ class Tracker:
             Off, a jump of a multiple of three periods that the motion model did not expect
             (27 um on the default set-up, in one frame) is caught only by the next code
             re-read.
+        check_ahead: compute the period check's contrast image on a worker thread, from the
+            predicted Z and tilt, while the frame's lobes are measured (the two overlap on a
+            second core: about 2 ms a frame less on the default set-up); False computes it
+            after them, on the calling thread. The verdict is the same either way unless the
+            measured Z lands more than ``CONTRAST_Z_TOLERANCE_UM`` from the prediction, and
+            then the contrast is computed again at the measured Z.
 
     ``counts`` holds the number of frames of each mode, ``remeasures`` the full measurements by
     reason (:data:`holopose.track.records.REMEASURE_REASONS`), ``slips_caught`` the tracked
@@ -167,7 +174,7 @@ class Tracker:
                  reread_every: int = 25, z_prior_um: float | None = None,
                  crop: int | tuple[int, int] | str = "auto",
                  motion: MotionModel | None = None, gate_periods: float = GATE_PERIODS,
-                 period_check: bool = True):
+                 period_check: bool = True, check_ahead: bool = True):
         if not isinstance(setup, SetUp):
             raise TypeError(f"setup must be a holopose.SetUp, got {type(setup).__name__}")
         if not isinstance(reread_every, int) or reread_every < 0:
@@ -183,6 +190,8 @@ class Tracker:
         self.crop = crop
         self.gate_periods = float(gate_periods)
         self.use_period_check = bool(period_check)
+        self.check_ahead = bool(check_ahead)
+        self._pool: ThreadPoolExecutor | None = None
         self.shape: tuple[int, int] | None = tuple(shape) if shape is not None else None
         self.meter: AbsoluteMeter | None = None
         self.period_check: PeriodCheck | None = None
@@ -339,8 +348,20 @@ class Tracker:
             return self._acquire(img, index, t_s, t0, pz, note="", remeasure="turn")
         dalpha = pa - last.alpha
         gx_p, gy_p = _rotate(last.gx, dalpha), _rotate(last.gy, dalpha)
+        ahead: Future | None = None
+        if self.period_check is not None and self.check_ahead:
+            if self._pool is None:
+                self._pool = ThreadPoolExecutor(1, thread_name_prefix="holopose-period-check")
+            ahead = self._pool.submit(self.period_check.contrast, img, pz, last.tilt)
+        # A frame due for its code re-read keeps every code lobe for it (a full product).
+        reread_due = bool(self.reread_every) and self._since_read + 1 >= self.reread_every
         lm = meter.lobes._measure(img, time.perf_counter(), (gx_p, gy_p, last.tilt), pz,
-                                  None, None, code_phases=True)
+                                  None, None, code_phases=True, lean=not reread_due)
+        # Waited for on every path: the next frame's contrast must not queue behind it.
+        contrast = ahead.result() if ahead is not None else None
+        if contrast is not None and not (
+                abs(lm.z_um - pz) <= CONTRAST_Z_TOLERANCE_UM if lm.found else False):
+            contrast = None
         if not lm.found:
             self._lose()
             return self._record(index, t_s, None, "lost", t0, note=lm.reason)
@@ -376,7 +397,8 @@ class Tracker:
             doubt, why = f"the lattice changed by {moved:.1e} cycles/px in one frame", "lattice"
         if not doubt and self.period_check is not None:
             verdict = self.period_check.check(img, x_um=x, y_um=y, z_um=lm.z_um, g=(g1, g2),
-                                              tilt_cpp=np.asarray(lm.tilt_cpp))
+                                              tilt_cpp=np.asarray(lm.tilt_cpp),
+                                              contrast=contrast)
             if not verdict.ok:
                 doubt = verdict.reason
                 why = "slip" if verdict.shift != (0, 0) else "period"
