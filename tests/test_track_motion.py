@@ -178,26 +178,39 @@ def test_the_check_ahead_and_the_lean_product_change_no_pose(canvas, monkeypatch
 
 
 def test_period_check_takes_a_contrast_computed_ahead(canvas):
-    """The verdict from a contrast image computed beforehand is the verdict computed inside,
-    and a three-period shift is still a slip."""
+    """The verdict from a contrast image computed beforehand, or decided from a survey made
+    at a predicted pose near the tracked one, is the verdict computed inside: a three- or a
+    one-period shift is still a slip, found where it is."""
     from holopose.optics._checks import as_real_image
     from holopose.track.periodcheck import PeriodCheck
-    tracker, out = _track(canvas, [(0.0, 0.0), (0.5, 0.2)])
+    # The last frame sits half way between two sites in X: the predicted and the tracked
+    # positions may round to different sites.
+    half = (math.floor(X0 / P) + 0.5) * P - X0
+    tracker, out = _track(canvas, [(half - 0.3, 0.0), (half, 0.2)])
     r = out[-1]
     assert r.mode == "track"
-    img = as_real_image(canvas.frame(X0 + 0.5, Y0 + 0.2, 5.0, seed=1))
+    img = as_real_image(canvas.frame(X0 + half, Y0 + 0.2, 5.0, seed=1))
     check = PeriodCheck(SMALL, SMALL.shape)
     lm = tracker.meter.lobes.measure(img, lattice=(tracker._last.gx, tracker._last.gy,
                                                    tracker._last.tilt), z_prior_um=r.z_um)
     kw = dict(z_um=lm.z_um, g=tuple(np.asarray(g) for g in lm.g),
               tilt_cpp=np.asarray(lm.tilt_cpp))
     contrast = check.contrast(img, lm.z_um + 0.3, lm.tilt_cpp)
-    for dx in (0.0, 3 * P):
+    # A survey made ahead at a pose 0.1 periods off (a prediction), on the other side of the
+    # half period, decided on the pose.
+    survey = check.survey(img, x_um=X0 + half - 0.1 * P, y_um=r.y_um - 0.1 * P,
+                          contrast=contrast, **kw)
+    for dx in (0.0, 3 * P, -P):
         inside = check.check(img, x_um=r.x_um + dx, y_um=r.y_um, **kw)
         ahead = check.check(img, x_um=r.x_um + dx, y_um=r.y_um, contrast=contrast, **kw)
-        assert inside.ok == ahead.ok == (dx == 0.0)
-        assert inside.shift == ahead.shift
+        decided = check.decide(survey, x_um=X0 + half + 0.1 * P + dx, y_um=r.y_um)
+        assert inside.ok == ahead.ok == decided.ok == (dx == 0.0)
+        assert inside.shift == ahead.shift == decided.shift
         assert ahead.correlation == pytest.approx(inside.correlation, abs=0.02)
+        assert decided.correlation == pytest.approx(inside.correlation, abs=0.1)
+    assert inside.shift == (1, 0)
+    assert "periods from the surveyed" in check.decide(survey, x_um=r.x_um + 40 * P,
+                                                       y_um=r.y_um).reason
 
 
 def test_valid_correlations_match_a_direct_sum():

@@ -136,22 +136,23 @@ def bench_track_stress_cmd(frames: int | None, seed: int, as_json: bool) -> None
               help="Frames simulated beforehand (one period of the motion), delivered "
                    "cyclically.")
 @click.option("--reread-every", type=int, default=0, show_default=True)
-@click.option("--threads", type=int, default=None, help="torch threads (default: torch's).")
-@click.option("--check-ahead/--no-check-ahead", default=True, show_default=True,
-              help="The period check's contrast on a worker thread, during the lobes.")
+@click.option("--threads", type=int, default=1, show_default=True,
+              help="torch threads (the period check's worker thread takes a second core).")
+@click.option("--check-ahead/--no-check-ahead", default=None,
+              help="The period check's survey on a worker thread, during the lobes (default: "
+                   "when a core is left beyond --threads).")
 @click.option("--switch-interval-ms", type=float, default=None,
               help="The interpreter's thread switch interval while tracking, ms (default "
                    "0.5; 0: leave Python's own, 5 ms).")
 @_json_opt
 @_friendly
 def bench_latency_cmd(fps: float, frames: int, queue_size: int, unique_frames: int,
-                      reread_every: int, threads: int | None, check_ahead: bool,
+                      reread_every: int, threads: int, check_ahead: bool | None,
                       switch_interval_ms: float | None, as_json: bool) -> None:
     """Frame arrival to pose received by a client of the TCP stream (1024 x 1024, paced)."""
     from holopose.track.live import latency_benchmark
-    if threads is not None:
-        import torch
-        torch.set_num_threads(threads)
+    import torch
+    torch.set_num_threads(threads)
     from holopose.track.run import SWITCH_INTERVAL_S
     interval = (SWITCH_INTERVAL_S if switch_interval_ms is None
                 else None if switch_interval_ms == 0 else switch_interval_ms / 1e3)

@@ -671,11 +671,10 @@ class LobeMeter:
         if not (math.isfinite(noise) and noise > 0) or not np.all(magnitude > 0):
             return (math.nan, math.nan)
         design = np.stack([np.ones(len(orders)), orders[:, 0], orders[:, 1]], 1)
-        out = []
-        for m2, m2n in zip(self.m2, self.m2_noise):
-            sig = noise * math.sqrt(m2n / 2) / (magnitude * 2 * math.pi * m2)
-            cov = np.linalg.pinv(design.T @ (design / sig[:, None] ** 2))
-            out.append(float(math.sqrt(max(cov[0, 0], 0.0))))
+        # The axes differ by a common factor of every lobe's sigma: one inverse serves both.
+        unit = float(np.linalg.pinv(design.T @ (design * magnitude[:, None] ** 2))[0, 0])
+        out = [noise * math.sqrt(m2n / 2) / (2 * math.pi * m2) * math.sqrt(max(unit, 0.0))
+               for m2, m2n in zip(self.m2, self.m2_noise)]
         return (out[0], out[1])
 
     @staticmethod

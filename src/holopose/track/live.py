@@ -228,7 +228,7 @@ def _run_live(queue: FrameQueue, tracker: Tracker, publishers: Sequence[Any],
     t = np.array(times) if times else np.array([math.nan])
     return {"frames": seq, "queue": queue.stats(), "counts": dict(tracker.counts),
             "remeasures": {k: v for k, v in tracker.remeasures.items() if v},
-            "slips_caught": tracker.slips_caught,
+            "slips_caught": tracker.slips_caught, "checks_ahead": dict(tracker.checks_ahead),
             "tracker_ms": {"p50": float(np.percentile(t, 50)), "p99": float(np.percentile(t, 99)),
                            "max": float(t.max())},
             "first_track_frame": first_track,
@@ -269,7 +269,7 @@ def latency_benchmark(*, fps: float = 100.0, frames: int = 1000, queue_size: int
                       unique_frames: int = 400, setup: SetUp | None = None, seed: int = 0,
                       reread_every: int = 0, period_check: bool = True,
                       amplitude_um: float = 200.0, rest_s: float = 1.0,
-                      check_ahead: bool = True,
+                      check_ahead: bool | None = None,
                       switch_interval_s: float | None = SWITCH_INTERVAL_S,
                       progress: bool = True) -> dict[str, Any]:
     """Frame arrival to pose received, through the whole live path, on this machine.
@@ -334,6 +334,7 @@ def latency_benchmark(*, fps: float = 100.0, frames: int = 1000, queue_size: int
     tracker.counts = {k: 0 for k in tracker.counts}
     tracker.remeasures = {k: 0 for k in tracker.remeasures}
     tracker.slips_caught = tracker.rereads_corrected = 0
+    tracker.checks_ahead = {k: 0 for k in tracker.checks_ahead}
     tracker._seq = 0
     import os
     import tempfile
@@ -386,11 +387,12 @@ def latency_benchmark(*, fps: float = 100.0, frames: int = 1000, queue_size: int
         "records_lost": int((np.diff(seqs) - 1).clip(min=0).sum()) if len(seqs) else 0,
         "first_track_frame": first, "counts": summary["counts"],
         "remeasures": summary["remeasures"], "slips_caught": summary["slips_caught"],
+        "checks_ahead": summary["checks_ahead"],
         "tracker_ms": summary["tracker_ms"],
         "source_late_ms": {"p99": float(np.percentile(late, 99)), "max": float(late.max())},
         "wall_s": wall, "simulate_s": sim_s, "torch_threads": torch.get_num_threads(),
         "reread_every": reread_every, "period_check": period_check,
-        "check_ahead": check_ahead,
+        "check_ahead": tracker.check_ahead,
         "switch_interval_ms": (None if switch_interval_s is None
                                else 1e3 * float(switch_interval_s)),
         "max_speed_um_per_frame": float(np.hypot(*np.diff(path[:, :2], axis=0).T).max()),

@@ -29,8 +29,8 @@ from holopose.pattern.code import dot_present
 from holopose.pattern.lattice import Lattice
 from holopose.pattern.reading import _thumbnails
 
-__all__ = ["PeriodCheck", "PeriodVerdict", "MIN_CORRELATION", "MIN_MARGIN", "REACH",
-           "CONTRAST_Z_TOLERANCE_UM"]
+__all__ = ["PeriodCheck", "PeriodSurvey", "PeriodVerdict", "MIN_CORRELATION", "MIN_MARGIN",
+           "REACH", "CONTRAST_Z_TOLERANCE_UM", "SURVEY_TOLERANCE_PERIODS"]
 
 #: Smallest correlation of the site contrasts with the layout at the tracked site.
 MIN_CORRELATION = 0.5
@@ -48,6 +48,9 @@ REACH = 12
 #: Z: the dots' contrast changes little within it (their depth of focus is several um on the
 #: default set-up), so a contrast computed ahead from a predicted Z serves.
 CONTRAST_Z_TOLERANCE_UM = 1.0
+#: Largest distance, periods, on either axis between a surveyed pose and the tracked one it
+#: decides on: the contrast samples then stay within 0.15 of a period of the dots' centres.
+SURVEY_TOLERANCE_PERIODS = 0.15
 
 
 @dataclass(frozen=True)
@@ -68,6 +71,29 @@ class PeriodVerdict:
     correlation: float
     margin: float
     sites: int
+    reason: str = ""
+
+
+@dataclass(frozen=True)
+class PeriodSurvey:
+    """The code bits around one pose (:meth:`PeriodCheck.survey`).
+
+    Attributes:
+        site: (i, j), the site of the surveyed pose.
+        score: (2 reach + 1, 2 reach + 1), the sign-fixed correlation of the contrasts with
+            the layout at site (i + di, j + dj), at [di + reach, dj + reach]; None when too
+            few sites were in the patch (``reason`` says so).
+        count: sites sampled.
+        pose_um: the surveyed (x, y, z), um.
+        contrast: the contrast image it sampled.
+        reason: why there are no scores ("" when there are).
+    """
+
+    site: tuple[int, int]
+    score: np.ndarray | None
+    count: int
+    pose_um: tuple[float, float, float]
+    contrast: torch.Tensor
     reason: str = ""
 
 
@@ -118,16 +144,24 @@ class PeriodCheck:
                                  block=self.focus._spectrum(patch.contiguous()))
         return _contrast(field.values)
 
-    def check(self, img: torch.Tensor, *, x_um: float, y_um: float, z_um: float,
-              g: tuple[np.ndarray, np.ndarray], tilt_cpp: np.ndarray,
-              contrast: torch.Tensor | None = None) -> PeriodVerdict:
-        """Check a tracked pose on its frame.
+    def survey(self, img: torch.Tensor, *, x_um: float, y_um: float, z_um: float,
+               g: tuple[np.ndarray, np.ndarray], tilt_cpp: Any,
+               contrast: torch.Tensor | None = None) -> PeriodSurvey:
+        """The code bits around a pose: the heavy half of :meth:`check`, which
+        :meth:`decide` completes. The contrast is sampled at the sites that the pose puts in
+        the patch and correlated with the layout at the pose's site and at every site up to
+        ``reach`` periods away.
+
+        A tracker surveys the frame at its predicted pose, on a worker thread, while the
+        lobes are measured; the verdict on the measured pose then costs nothing, as long as
+        the two are within :data:`SURVEY_TOLERANCE_PERIODS` (the samples stay near the dots'
+        centres) and :data:`CONTRAST_Z_TOLERANCE_UM`.
 
         Args:
             img: the frame, float32 (H, W), checked.
-            x_um: the tracked pattern X of the centre pixel, um.
-            y_um: the tracked pattern Y of the centre pixel, um.
-            z_um: its refocus distance, um.
+            x_um: the pattern X of the centre pixel, um.
+            y_um: the pattern Y of the centre pixel, um.
+            z_um: the refocus distance, um.
             g: the lattice vectors along pattern +x and +y, cycles/px of the frame.
             tilt_cpp: the object wave's offset from the carrier, cycles/px of the frame.
             contrast: :meth:`contrast` of this frame, already computed (at a Z within
@@ -143,9 +177,10 @@ class PeriodCheck:
         ok = np.isfinite(t)
         count = int(ok.sum())
         values = t[ok]
+        pose = (float(x_um), float(y_um), float(z_um))
         if count < 50 or float(values.std()) == 0.0:
-            return PeriodVerdict(False, (0, 0), math.nan, math.nan, count,
-                                 f"period check: only {count} sites in the patch")
+            return PeriodSurvey((ic, jc), None, count, pose, image,
+                                f"period check: only {count} sites in the patch")
         v = np.where(ok, (t - values.mean()) / values.std(), 0.0)
         r = self.reach
         rows, cols = t.shape
@@ -167,22 +202,64 @@ class PeriodCheck:
         # The contrast image's sign is arbitrary (dark or bright dots): the strongest
         # correlation, of either sign, sets it.
         score = math.copysign(1.0, float(c.flat[int(np.argmax(np.abs(c)))])) * c
+        return PeriodSurvey((ic, jc), score, count, pose, image)
+
+    def decide(self, survey: PeriodSurvey, *, x_um: float, y_um: float) -> PeriodVerdict:
+        """The verdict on a tracked position from a :meth:`survey` of its frame, made at this
+        position or near it (within a fraction of a period: the survey sampled the dots where
+        its own pose put them; a position a whole number of periods away from the surveyed
+        one, within ``reach``, is judged too)."""
+        if survey.score is None:
+            return PeriodVerdict(False, (0, 0), math.nan, math.nan, survey.count,
+                                 survey.reason)
+        p = self.setup.pattern.period_um
+        r = self.reach
+        # The site the position claims for the survey's central dot (the one nearest the
+        # centre pixel at the surveyed pose): the pose's own site only if the two poses round
+        # to the same one (not across a half period).
+        di = round((x_um - survey.pose_um[0]) / p)
+        dj = round((y_um - survey.pose_um[1]) / p)
+        if max(abs(di), abs(dj)) > r:
+            return PeriodVerdict(False, (0, 0), math.nan, math.nan, survey.count,
+                                 f"period check: the tracked position is {di:+d}, {dj:+d} "
+                                 f"periods from the surveyed one (reach {r})")
+        score = survey.score
         k = int(np.argmax(score))
-        best = (k // score.shape[1] - r, k % score.shape[1] - r)
-        here = float(score[r, r])
+        best = (k // score.shape[1] - r - di, k % score.shape[1] - r - dj)
+        here = float(score[di + r, dj + r])
         others = score.copy()
-        others[r, r] = -np.inf
+        others[di + r, dj + r] = -np.inf
         margin = here - float(others.max())
         if best != (0, 0):
-            return PeriodVerdict(False, best, here, margin, count,
+            return PeriodVerdict(False, best, here, margin, survey.count,
                                  f"period slip: the code bits fit {best[0]:+d}, {best[1]:+d} "
                                  f"periods away better ({float(score.max()):.2f} against "
                                  f"{here:.2f})")
         if here < MIN_CORRELATION or margin < MIN_MARGIN:
-            return PeriodVerdict(False, best, here, margin, int(values.size),
+            return PeriodVerdict(False, best, here, margin, survey.count,
                                  f"period check unsure: correlation {here:.2f}, margin "
                                  f"{margin:.2f} (need {MIN_CORRELATION}, {MIN_MARGIN})")
-        return PeriodVerdict(True, (0, 0), here, margin, count)
+        return PeriodVerdict(True, (0, 0), here, margin, survey.count)
+
+    def check(self, img: torch.Tensor, *, x_um: float, y_um: float, z_um: float,
+              g: tuple[np.ndarray, np.ndarray], tilt_cpp: np.ndarray,
+              contrast: torch.Tensor | None = None) -> PeriodVerdict:
+        """Check a tracked pose on its frame (:meth:`survey` at the pose, then
+        :meth:`decide`).
+
+        Args:
+            img: the frame, float32 (H, W), checked.
+            x_um: the tracked pattern X of the centre pixel, um.
+            y_um: the tracked pattern Y of the centre pixel, um.
+            z_um: its refocus distance, um.
+            g: the lattice vectors along pattern +x and +y, cycles/px of the frame.
+            tilt_cpp: the object wave's offset from the carrier, cycles/px of the frame.
+            contrast: :meth:`contrast` of this frame, already computed (at a Z within
+                :data:`CONTRAST_Z_TOLERANCE_UM` of ``z_um``); None computes it here.
+        """
+        return self.decide(self.survey(img, x_um=x_um, y_um=y_um, z_um=z_um, g=g,
+                                       tilt_cpp=tilt_cpp, contrast=contrast),
+                           x_um=x_um, y_um=y_um)
 
 
 def _valid_correlations(image: np.ndarray, *kernels: np.ndarray) -> list[np.ndarray]:
@@ -192,11 +269,9 @@ def _valid_correlations(image: np.ndarray, *kernels: np.ndarray) -> list[np.ndar
     h, w = kernels[0].shape
     shape = image.shape
     spec = np.fft.rfft2(image)
-    out = []
-    for k in kernels:
-        full = np.fft.irfft2(spec * np.conj(np.fft.rfft2(k, shape)), shape)
-        out.append(full[:shape[0] - h + 1, :shape[1] - w + 1])
-    return out
+    ks = np.conj(np.fft.rfft2(np.stack(kernels), shape))
+    full = np.fft.irfft2(spec[None] * ks, shape)
+    return list(full[:, :shape[0] - h + 1, :shape[1] - w + 1])
 
 
 def _contrast(values: torch.Tensor) -> torch.Tensor:

@@ -24,19 +24,22 @@ try to acquire it again.
 from __future__ import annotations
 
 import math
+import os
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
+import torch
 
 from holopose.optics._checks import as_real_image
 from holopose.optics.setup import SetUp
 from holopose.pattern.tilt import ramp_tilt
 from holopose.pose.spectral import AbsoluteMeter, AbsoluteResult
 from holopose.track.motion import MotionModel
-from holopose.track.periodcheck import CONTRAST_Z_TOLERANCE_UM, PeriodCheck
+from holopose.track.periodcheck import (CONTRAST_Z_TOLERANCE_UM, SURVEY_TOLERANCE_PERIODS,
+                                        PeriodCheck)
 from holopose.track.records import POSE_COLUMNS, REMEASURE_REASONS
 
 __all__ = ["Tracker", "TrackedPose"]
@@ -156,12 +159,17 @@ class Tracker:
             Off, a jump of a multiple of three periods that the motion model did not expect
             (27 um on the default set-up, in one frame) is caught only by the next code
             re-read.
-        check_ahead: compute the period check's contrast image on a worker thread, from the
-            predicted Z and tilt, while the frame's lobes are measured (the two overlap on a
-            second core: about 2 ms a frame less on the default set-up); False computes it
-            after them, on the calling thread. The verdict is the same either way unless the
-            measured Z lands more than ``CONTRAST_Z_TOLERANCE_UM`` from the prediction, and
-            then the contrast is computed again at the measured Z.
+        check_ahead: survey the period check's code bits at the predicted pose on a worker
+            thread while the frame's lobes are measured (:meth:`holopose.track.periodcheck.
+            PeriodCheck.survey`: the two overlap on a second core, a few ms a frame less on
+            the default set-up), and decide on the measured pose from it when the two agree
+            within ``SURVEY_TOLERANCE_PERIODS`` in X, Y and ``CONTRAST_Z_TOLERANCE_UM`` in Z
+            (else the check runs again at the measured pose, reusing the contrast image when
+            Z agrees); False checks after the lobes, on the calling thread. None (default):
+            on when the machine has a core beyond torch's intra-op threads
+            (``os.cpu_count() > torch.get_num_threads()``); the worker would otherwise fight
+            the lobes' matrix product for the cores (on 2 cores with 2 torch threads the
+            tracked frame took 12 ms instead of 8: ``torch.set_num_threads(1)`` there).
 
     ``counts`` holds the number of frames of each mode, ``remeasures`` the full measurements by
     reason (:data:`holopose.track.records.REMEASURE_REASONS`), ``slips_caught`` the tracked
@@ -174,7 +182,7 @@ class Tracker:
                  reread_every: int = 25, z_prior_um: float | None = None,
                  crop: int | tuple[int, int] | str = "auto",
                  motion: MotionModel | None = None, gate_periods: float = GATE_PERIODS,
-                 period_check: bool = True, check_ahead: bool = True):
+                 period_check: bool = True, check_ahead: bool | None = None):
         if not isinstance(setup, SetUp):
             raise TypeError(f"setup must be a holopose.SetUp, got {type(setup).__name__}")
         if not isinstance(reread_every, int) or reread_every < 0:
@@ -190,6 +198,8 @@ class Tracker:
         self.crop = crop
         self.gate_periods = float(gate_periods)
         self.use_period_check = bool(period_check)
+        if check_ahead is None:
+            check_ahead = (os.cpu_count() or 1) > torch.get_num_threads()
         self.check_ahead = bool(check_ahead)
         self._pool: ThreadPoolExecutor | None = None
         self.shape: tuple[int, int] | None = tuple(shape) if shape is not None else None
@@ -201,6 +211,9 @@ class Tracker:
         self.remeasures: dict[str, int] = {k: 0 for k in REMEASURE_REASONS}
         self.rereads_corrected = 0
         self.slips_caught = 0
+        #: period checks decided from the survey made ahead, and those made again after the
+        #: lobes (the measured pose too far from the prediction)
+        self.checks_ahead = {"decided": 0, "redone": 0}
         self._seq = 0
         self.reset()
 
@@ -352,16 +365,17 @@ class Tracker:
         if self.period_check is not None and self.check_ahead:
             if self._pool is None:
                 self._pool = ThreadPoolExecutor(1, thread_name_prefix="holopose-period-check")
-            ahead = self._pool.submit(self.period_check.contrast, img, pz, last.tilt)
+            ahead = self._pool.submit(self.period_check.survey, img, x_um=px, y_um=py,
+                                      z_um=pz, g=(gx_p, gy_p), tilt_cpp=last.tilt)
         # A frame due for its code re-read keeps every code lobe for it (a full product).
         reread_due = bool(self.reread_every) and self._since_read + 1 >= self.reread_every
         lm = meter.lobes._measure(img, time.perf_counter(), (gx_p, gy_p, last.tilt), pz,
                                   None, None, code_phases=True, lean=not reread_due)
-        # Waited for on every path: the next frame's contrast must not queue behind it.
-        contrast = ahead.result() if ahead is not None else None
-        if contrast is not None and not (
-                abs(lm.z_um - pz) <= CONTRAST_Z_TOLERANCE_UM if lm.found else False):
-            contrast = None
+        # Waited for on every path: the next frame's survey must not queue behind it.
+        survey = ahead.result() if ahead is not None else None
+        if survey is not None and not (lm.found
+                                       and abs(lm.z_um - pz) <= CONTRAST_Z_TOLERANCE_UM):
+            survey = None
         if not lm.found:
             self._lose()
             return self._record(index, t_s, None, "lost", t0, note=lm.reason)
@@ -396,9 +410,16 @@ class Tracker:
         if not doubt and moved > MAX_LATTICE_STEP_CPP:
             doubt, why = f"the lattice changed by {moved:.1e} cycles/px in one frame", "lattice"
         if not doubt and self.period_check is not None:
-            verdict = self.period_check.check(img, x_um=x, y_um=y, z_um=lm.z_um, g=(g1, g2),
-                                              tilt_cpp=np.asarray(lm.tilt_cpp),
-                                              contrast=contrast)
+            near = p * SURVEY_TOLERANCE_PERIODS
+            if survey is not None and max(abs(x - px), abs(y - py)) <= near:
+                verdict = self.period_check.decide(survey, x_um=x, y_um=y)
+                self.checks_ahead["decided"] += 1
+            else:
+                self.checks_ahead["redone"] += int(ahead is not None)
+                verdict = self.period_check.check(
+                    img, x_um=x, y_um=y, z_um=lm.z_um, g=(g1, g2),
+                    tilt_cpp=np.asarray(lm.tilt_cpp),
+                    contrast=survey.contrast if survey is not None else None)
             if not verdict.ok:
                 doubt = verdict.reason
                 why = "slip" if verdict.shift != (0, 0) else "period"
