@@ -2,7 +2,8 @@
 and after, on held-out frames of each instrument (issue 25, item 2).
 
     python benchmarks/adapt_instruments.py [--instruments real-look random-0] [--frames 1]
-        [--copies 240] [--epochs 300] [--test 24] [--seed 1] [--out runs/adapt-bench]
+        [--stack-um 0] [--copies 240] [--epochs 300] [--test 24] [--seed 1]
+        [--out runs/adapt-bench]
 
 Each instrument is the default set-up with real-frame effects (``benchmarks/dot_calibration.py``'s
 instruments: relief dots with rims, the measured envelope, dust, 1 rad of spherical aberration
@@ -10,7 +11,8 @@ and 0.6 rad of astigmatism; "random-k" draws its dot model) working at Z = ``--z
 the reference instrument). The set-up given to adapt is the instrument's own (a calibration
 assumed exact: the labels' error is then the Talbot Z's, about 0.1 um).
 
-Adaptation: ``--frames`` frames (default one) at Z0, X, Y, alpha and the tilt drawn at random,
+Adaptation: ``--frames`` frames (default one) at Z0 (or spread evenly over ``--stack-um``
+around it: a stage stack), X, Y, alpha and the tilt drawn at random,
 adapted with the default options (``AdaptConfig``; ``--copies`` per frame and ``--epochs`` to
 change them: several frames with fewer copies each keep the training set's size). Test:
 ``--test`` frames of
@@ -52,8 +54,11 @@ def _measure(holo, setup, method: str, z_true: float) -> dict:
 def run(name: str, setup: hp.SetUp, args: argparse.Namespace) -> list[dict]:
     rng = np.random.default_rng([args.seed, sum(map(ord, name))])
     length = setup.pattern.sites_per_axis * setup.pattern.period_um
-    adapt_frames = [hp.simulate_hologram(setup, _pose(rng, length, args.z0), seed=1000 + k)
-                    for k in range(args.frames)]
+    # A stage stack: the frames spread evenly over --stack-um around Z0 (0: all at Z0).
+    zs = args.z0 + (np.linspace(-args.stack_um / 2, args.stack_um / 2, args.frames)
+                    if args.frames > 1 else np.zeros(1))
+    adapt_frames = [hp.simulate_hologram(setup, _pose(rng, length, float(z)), seed=1000 + k)
+                    for k, z in enumerate(zs)]
     t0 = time.perf_counter()
     config = AdaptConfig(epochs=args.epochs, copies=args.copies, threads=args.threads,
                          seed=args.seed)
@@ -74,6 +79,7 @@ def run(name: str, setup: hp.SetUp, args: argparse.Namespace) -> list[dict]:
         rows.append(row)
     summary = {"instrument": name, "adapt_seconds": adapt_s, "result": res.to_dict(),
                "epochs": args.epochs, "frames": args.frames, "copies": args.copies,
+               "stack_um": args.stack_um,
                "seed": args.seed}
     with (args.out / "results.jsonl").open("a") as fh:
         fh.write(json.dumps({"summary": summary, "rows": rows}) + "\n")
@@ -102,6 +108,8 @@ def main() -> None:
     ap.add_argument("--instruments", nargs="*", default=["real-look", "random-0"])
     ap.add_argument("--frames", type=int, default=1, help="adaptation frames per instrument")
     ap.add_argument("--test", type=int, default=24, help="held-out test frames per instrument")
+    ap.add_argument("--stack-um", type=float, default=0.0,
+                    help="spread of the adaptation frames' Z around --z0 (a stage stack), um")
     ap.add_argument("--copies", type=int, default=AdaptConfig().copies,
                     help="refocused training copies per adaptation frame")
     ap.add_argument("--epochs", type=int, default=AdaptConfig().epochs)

@@ -57,6 +57,32 @@ def test_a_refocused_copy_is_the_frame_simulated_at_z_plus_dz(dz):
     assert abs(_talbot(copy, SETUP) - _talbot(direct, SETUP)) < 0.05
 
 
+@pytest.mark.parametrize("dz", [40.0, -50.0])
+def test_a_copys_own_intensity_term_changes_as_a_recorded_frames(dz):
+    """The |O|^2 term (the spectrum near DC, outside the side bands) of a copy changes with dz
+    as that of a frame recorded at Z + dz: its change is 0.85-1.1 times the recorded one and
+    the rest of it small. Squaring the pixel-blurred band instead gave about half: a learned
+    Z adapted on such copies read Z from that term's level and failed on recorded frames."""
+    z0 = 20.0
+    frame = _frame(SETUP, z0).double()
+    copy = refocus_hologram(frame.float(), SETUP, dz).double()
+    direct = _frame(SETUP, z0 + dz).double()
+    h, w = SETUP.shape
+    fy = torch.fft.fftfreq(h, dtype=torch.float64).reshape(-1, 1)
+    fx = torch.fft.fftfreq(w, dtype=torch.float64).reshape(1, -1)
+    cx, cy = SETUP.carrier_cpp
+    r = SETUP.passband_radius_cpp
+    band = torch.minimum(torch.hypot(fx - cx, fy - cy), torch.hypot(fx + cx, fy + cy))
+    rho = torch.hypot(fx, fy)
+    low = (rho < 2 * r) & (band > 1.1 * r) & (rho > 0.004)
+    a = (torch.fft.fft2(copy) - torch.fft.fft2(frame))[low]
+    b = (torch.fft.fft2(direct) - torch.fft.fft2(frame))[low]
+    k = complex(torch.vdot(b, a) / torch.vdot(b, b))
+    rest = float(torch.linalg.vector_norm(a - k * b) / torch.linalg.vector_norm(b))
+    assert 0.85 < k.real < 1.1 and abs(k.imag) < 0.05, k
+    assert rest < 0.35, rest
+
+
 def test_refocusing_keeps_the_instruments_aberrations_and_curvature():
     setup = SETUP.replace(aberrations=Aberrations(spherical_rad=1.0, astigmatism_rad=0.6,
                                                   astigmatism_angle_rad=0.5),

@@ -17,7 +17,11 @@ side-band filter, T the pixels' transfer function and s the demodulated wave,
 where C is the set-up's curvature (a multiplication in the camera plane) and P the angular
 spectrum. The aberrations are a pupil phase and commute with P, so they stay as recorded. The
 object's own intensity |O|^2 (the low-frequency term) changes with dz too: it is updated by
-(|s'|^2 - |s|^2) / |R|^2, with the reference intensity |R|^2 read from the frame's smooth part.
+T(|o'|^2 - |o|^2) / |R|^2, o = C^-1 s / T the wave before the pixels' blur (the recorded band
+divided by their transfer function), so that the blur acts once, on the intensity, as in the
+camera; the reference intensity |R|^2 is read from the frame's smooth part. (Squaring the
+blurred band instead gave half the change of the |O|^2 term that a frame recorded at Z + dz
+has, on the default set-up; a learned Z adapted on such copies learned that term's level.)
 At dz = 0 the frame comes back unchanged (to float rounding).
 """
 from __future__ import annotations
@@ -97,6 +101,10 @@ class HologramRefocus:
         self._band = band * self._mask  # what a copy's side band is compared with
         self._wave = torch.fft.ifft2(band) * self._ramp.conj()
         flat = torch.fft.ifft2(band / self._mtf) * self._ramp.conj() * self._curv.conj()
+        # The object's intensity before the pixels' blur (the band's own blur taken out): the
+        # |O|^2 term is the pixels' integral of it, a low-frequency image of its own.
+        self._obj2 = flat.abs() ** 2
+        self._mtf_low = mtf
         self._pad = self.margin_px(_max_pad_dz_um(setup, (h, w)))
         p = self._pad
         self._flat_spec = torch.fft.fft2(torch.nn.functional.pad(flat, (p, p, p, p)))
@@ -133,11 +141,11 @@ class HologramRefocus:
         moved = torch.fft.ifft2(self._flat_spec * tf)[p:p + h, p:p + w]
         # Back to the camera plane as recorded: curvature, carrier remainder, pixels' blur.
         band_new = torch.fft.fft2(moved * self._curv * self._ramp) * self._mtf * self._mask
-        wave_new = torch.fft.ifft2(band_new) * self._ramp.conj()
         delta_band = band_new - self._band
         delta = torch.roll(delta_band, shifts=self._k, dims=(0, 1))
         fringes = 2 * torch.fft.ifft2(delta).real
-        own = (wave_new.abs() ** 2 - self._wave.abs() ** 2) / self._ref
+        own = torch.fft.ifft2(torch.fft.fft2(moved.abs() ** 2 - self._obj2) * self._mtf_low
+                              ).real / self._ref
         return (self._holo.double() + fringes + own).float()
 
 
