@@ -166,10 +166,11 @@ class Tracker:
             within ``SURVEY_TOLERANCE_PERIODS`` in X, Y and ``CONTRAST_Z_TOLERANCE_UM`` in Z
             (else the check runs again at the measured pose, reusing the contrast image when
             Z agrees); False checks after the lobes, on the calling thread. None (default):
-            on when the machine has a core beyond torch's intra-op threads
-            (``os.cpu_count() > torch.get_num_threads()``); the worker would otherwise fight
-            the lobes' matrix product for the cores (on 2 cores with 2 torch threads the
-            tracked frame took 12 ms instead of 8: ``torch.set_num_threads(1)`` there).
+            on when the process has a core beyond torch's intra-op threads (the cores it may
+            run on, ``os.sched_getaffinity``, against ``torch.get_num_threads()``); the worker
+            would otherwise fight the lobes' matrix product for the cores (on 2 cores with 2
+            torch threads the tracked frame took 12 ms instead of 8:
+            ``torch.set_num_threads(1)`` there).
 
     ``counts`` holds the number of frames of each mode, ``remeasures`` the full measurements by
     reason (:data:`holopose.track.records.REMEASURE_REASONS`), ``slips_caught`` the tracked
@@ -199,7 +200,9 @@ class Tracker:
         self.gate_periods = float(gate_periods)
         self.use_period_check = bool(period_check)
         if check_ahead is None:
-            check_ahead = (os.cpu_count() or 1) > torch.get_num_threads()
+            cores = (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
+                     else os.cpu_count() or 1)
+            check_ahead = cores > torch.get_num_threads()
         self.check_ahead = bool(check_ahead)
         self._pool: ThreadPoolExecutor | None = None
         self.shape: tuple[int, int] | None = tuple(shape) if shape is not None else None
