@@ -50,11 +50,12 @@ def test_calibrate_from_the_current_frame(make_napari_viewer, frame_768, setup_7
         pass
     qtbot.waitUntil(lambda: setup_w.session.source.startswith("calibrated"), timeout=10_000)
     # calibrate_setup on the same frame, here, gives the same set-up (to rounding: the worker
-    # thread runs torch on its own thread count).
+    # thread runs torch on its own thread count, whose sums differ in the last digits; the
+    # fitted dot size once differed by 1.1e-9 of itself).
     expected, _ = hp.calibrate_setup(frame_768, period_um=9.0, code_bits=12,
                                      base=start.replace(shape=(768, 768)))
     got = setup_w.session.setup
-    assert got.differences(expected, rtol=1e-9) == []
+    assert got.differences(expected, rtol=1e-7) == []
     assert got.carrier_cpp == pytest.approx(setup_768.carrier_cpp, abs=2e-4)
     assert "decoded: yes" in setup_w.status.text()
     save_screenshot(viewer, screenshot_dir, "setup.png")
