@@ -331,11 +331,7 @@ def latency_benchmark(*, fps: float = 100.0, frames: int = 1000, queue_size: int
     for k in range(4):     # warm the meters (their grids, every path)
         tracker.update(imgs[n_rest + k], index=k)
     tracker.reset()
-    tracker.counts = {k: 0 for k in tracker.counts}
-    tracker.remeasures = {k: 0 for k in tracker.remeasures}
-    tracker.slips_caught = tracker.rereads_corrected = 0
-    tracker.checks_ahead = {k: 0 for k in tracker.checks_ahead}
-    tracker._seq = 0
+    tracker.reset_counters()
     import os
     import tempfile
     with tempfile.TemporaryDirectory() as tmp, PoseServer(queue_size=256) as server:

@@ -21,8 +21,9 @@ __all__ = ["run_tracking", "switch_interval", "SWITCH_INTERVAL_S"]
 #: promptly -- the camera's or a paced source's, the period check's worker
 #: (:class:`holopose.track.Tracker` ``check_ahead``), the stream's senders -- while the
 #: tracking thread runs Python between its numerical kernels. With 5 ms a waiting thread
-#: stalls for up to a frame: at 100 frames/s on the 2-core reference machine the latency's
-#: p99 was 30.5 ms with 5 ms and 11.1 ms with 0.5 ms (docs/guide/closing-a-loop.md).
+#: stalls for up to half a frame: at 100 frames/s on the 2-core reference machine the
+#: latency's p99 was 27.7 ms with 5 ms and 16-24 ms in five runs with 0.5 ms
+#: (docs/guide/closing-a-loop.md, commit a0f5c81).
 SWITCH_INTERVAL_S = 0.0005
 
 

@@ -209,6 +209,13 @@ class Tracker:
         self.meter: AbsoluteMeter | None = None
         self.period_check: PeriodCheck | None = None
         self.motion = motion if motion is not None else MotionModel()
+        self.reset_counters()
+        self.reset()
+
+    def reset_counters(self) -> None:
+        """Zero every counter (``counts``, ``remeasures``, ``rereads_corrected``,
+        ``slips_caught``, ``checks_ahead``) and the records' ``seq``; the stream's history
+        stays (see :meth:`reset`)."""
         self.counts: dict[str, int] = {"acquire": 0, "track": 0, "reread": 0, "lost": 0,
                                        "error": 0}
         self.remeasures: dict[str, int] = {k: 0 for k in REMEASURE_REASONS}
@@ -218,7 +225,6 @@ class Tracker:
         #: lobes (the measured pose too far from the prediction)
         self.checks_ahead = {"decided": 0, "redone": 0}
         self._seq = 0
-        self.reset()
 
     def note_error(self) -> None:
         """Count a frame that could not be measured (unreadable, or refused by :meth:`update`);
