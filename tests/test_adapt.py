@@ -83,6 +83,23 @@ def test_a_copys_own_intensity_term_changes_as_a_recorded_frames(dz):
     assert rest < 0.35, rest
 
 
+def test_the_reference_intensity_is_read_from_the_frame():
+    """|R|^2 (times the envelope), which scales a copy's |O|^2 term, is the frame's smooth
+    level less the object's own intensity before the pixels' blur: within 1 % of the
+    simulator's. (Taking out the squared blurred band instead left it 4.9 % high.)"""
+    from holopose.optics.offaxis import sideband_filter
+    from holopose.optics.refocus import _REFERENCE_LOWPASS_CPP
+    from holopose.simulate.hologram import illumination_envelope
+    refocus = HologramRefocus(_frame(SETUP, 20.0, noise=True), SETUP)
+    truth = SETUP.reference_dn * illumination_envelope(SETUP).double()
+    low = sideband_filter(SETUP.shape, _REFERENCE_LOWPASS_CPP, edge=1.0).double()
+    truth = torch.fft.ifft2(torch.fft.fft2(truth) * low).real
+    inner = (slice(64, -64), slice(64, -64))
+    rel = (refocus._ref / truth - 1)[inner]
+    assert abs(float(rel.mean())) < 0.01 and float(rel.abs().max()) < 0.02, \
+        (float(rel.mean()), float(rel.abs().max()))
+
+
 def test_refocusing_keeps_the_instruments_aberrations_and_curvature():
     setup = SETUP.replace(aberrations=Aberrations(spherical_rad=1.0, astigmatism_rad=0.6,
                                                   astigmatism_angle_rad=0.5),

@@ -111,7 +111,8 @@ class HologramRefocus:
         # The reference intensity (times the envelope), for the |O|^2 term.
         offset = float(setup.camera.offset_dn)
         low = sideband_filter((h, w), _REFERENCE_LOWPASS_CPP, edge=1.0, device=dev).double()
-        obj2 = self._wave.abs() ** 2
+        # the pixels integrate the object's intensity: the same low-frequency term as `own`
+        obj2 = torch.fft.ifft2(torch.fft.fft2(self._obj2) * mtf).real
         ref = torch.fft.ifft2(torch.fft.fft2(holo.double() - offset) * low).real.clamp_min(1e-3)
         for _ in range(2):  # the object's own intensity is part of the smooth level: take it out
             ref = torch.fft.ifft2(torch.fft.fft2(holo.double() - offset - obj2 / ref) * low
