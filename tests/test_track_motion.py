@@ -9,6 +9,7 @@ import threading
 
 import numpy as np
 import pytest
+import torch
 
 import holopose as hp
 from holopose.simulate.canvas import CanvasSimulator
@@ -72,11 +73,13 @@ def test_motion_model_predicts_constant_velocity_and_acceleration():
 
 
 # --------------------------------------------------------------------------- the tracker
-def _track(canvas, positions, **kw):
+def _track(canvas, positions, start_process=False, **kw):
     tracker = Tracker(SMALL, reread_every=0, **kw)
     out = []
     for k, (x, y) in enumerate(positions):
         out.append(tracker.update(canvas.frame(X0 + x, Y0 + y, 5.0, seed=k), index=k))
+        if k == 0 and start_process:
+            assert tracker.start_check_ahead(), tracker._worker and tracker._worker.failed
     return tracker, out
 
 
@@ -148,10 +151,10 @@ def test_without_the_period_check_a_three_period_jump_would_be_output(canvas):
 
 
 def test_the_check_ahead_and_the_lean_product_change_no_pose(canvas, monkeypatch):
-    """The tracker's two shortcuts for speed (the period check's contrast on a worker thread
-    from the predicted Z, and the lean lobe product of a tracked frame) give the poses of the
-    plain path: to the bit without the lean product, within picometres with it (its noise
-    floor and Newton-step scales come from earlier frames)."""
+    """The tracker's two shortcuts for speed (the period check surveyed at the predicted pose
+    on a worker thread or in a child process, and the lean lobe product of a tracked frame)
+    give the poses of the plain path: to the bit without the lean product, within picometres
+    with it (its noise floor and Newton-step scales come from earlier frames)."""
     import holopose.pattern.lobes as lobes
     v = 0.7 * P
     pos = [(-50 + v * k, -30 + 0.4 * v * k) for k in range(10)]
@@ -160,21 +163,81 @@ def test_the_check_ahead_and_the_lean_product_change_no_pose(canvas, monkeypatch
     def never_lean(self, *a, **k):
         return plain_measure(self, *a, **{**k, "lean": False})
     runs = {}
-    for ahead, lean in ((False, False), (True, False), (True, True)):
+    for ahead, lean in ((False, False), ("thread", False), ("process", False),
+                        ("process", True)):
         if not lean:
             monkeypatch.setattr(lobes.LobeMeter, "_measure", never_lean)
         else:
             monkeypatch.setattr(lobes.LobeMeter, "_measure", plain_measure)
-        tracker, out = _track(canvas, pos, check_ahead=ahead)
+        tracker, out = _track(canvas, pos, check_ahead=ahead,
+                              start_process=ahead == "process")
         assert [r.mode for r in out].count("track") >= 8
         runs[ahead, lean] = np.array([(r.x_um, r.y_um, r.z_um, r.sigma_xy_um) for r in out])
-        if ahead:
-            assert tracker._pool is not None     # the worker did run
+        assert (tracker.checks_ahead["decided"] >= 8) == bool(ahead)
+        if ahead == "thread":
+            assert tracker._pool is not None and tracker.checks_ahead["in_process"] == 0
+        if ahead == "process":       # every tracked frame surveyed by the child
+            assert tracker.check_ahead_in == "process"
+            assert tracker.checks_ahead["in_process"] == tracker.counts["track"]
+        tracker.close()
         state = tracker.meter.lobes._lean
         assert (state["turn"] >= 7) == lean      # lean products were measured, or none
-    np.testing.assert_array_equal(runs[True, False], runs[False, False])
-    np.testing.assert_allclose(runs[True, True][:, :3], runs[False, False][:, :3], atol=1e-4)
-    np.testing.assert_allclose(runs[True, True][:, 3], runs[False, False][:, 3], rtol=0.5)
+    np.testing.assert_array_equal(runs["thread", False], runs[False, False])
+    np.testing.assert_array_equal(runs["process", False], runs[False, False])
+    np.testing.assert_allclose(runs["process", True][:, :3], runs[False, False][:, :3],
+                               atol=1e-4)
+    np.testing.assert_allclose(runs["process", True][:, 3], runs[False, False][:, 3],
+                               rtol=0.5)
+
+
+def test_a_survey_worker_that_dies_hands_the_check_back(canvas):
+    """The child process killed mid-stream: the tracker warns once, surveys on a thread from
+    then on, and no frame is lost or wrong."""
+    v = 0.5 * P
+    pos = [(-40 + v * k, 5.0) for k in range(8)]
+    tracker = Tracker(SMALL, reread_every=0, check_ahead="process")
+    out = []
+    with pytest.warns(RuntimeWarning, match="survey process"):
+        for k, (x, y) in enumerate(pos):
+            out.append(tracker.update(canvas.frame(X0 + x, Y0 + y, 5.0, seed=k), index=k))
+            if k == 0:
+                assert tracker.start_check_ahead()
+            if k == 3:
+                tracker._worker._proc.kill()
+                tracker._worker._proc.wait()
+    assert tracker.check_ahead_in == "thread" and tracker._worker is None
+    assert [r.mode for r in out].count("track") >= 6
+    for r, (x, y) in zip(out, pos):
+        assert abs(r.x_um - X0 - x) < 0.05 and abs(r.y_um - Y0 - y) < 0.05
+    tracker.close()
+
+
+def test_the_survey_worker_answers_as_the_check_does(canvas):
+    """The child's survey of a frame is the parent's, bit for bit; bad use is refused; its
+    map's file is gone once it has started, and the child ends with close()."""
+    import os
+    from holopose.optics._checks import as_real_image
+    from holopose.track.survey_worker import SurveyWorker
+    tracker, out = _track(canvas, [(0.0, 0.0), (0.3, 0.1)], check_ahead=False)
+    last = tracker._last
+    img = as_real_image(canvas.frame(X0 + 0.6, Y0 + 0.2, 5.0, seed=3))
+    at = dict(x_um=last.x, y_um=last.y, z_um=last.z, g=(last.gx, last.gy), tilt_cpp=last.tilt)
+    mine = tracker.period_check.survey(img, **at)
+    with SurveyWorker(SMALL, SMALL.shape) as worker:
+        made = worker._path
+        with pytest.raises(RuntimeError, match="not started"):
+            worker.submit(img, **at)
+        assert worker.wait_ready()
+        assert not os.path.exists(made)    # unlinked as soon as the child held the map
+        worker.submit(img, **at)
+        with pytest.raises(RuntimeError, match="one survey at a time"):
+            worker.submit(img, **at)
+        theirs = worker.result()
+        proc = worker._proc
+    assert proc.poll() is not None
+    assert theirs.site == mine.site and theirs.count == mine.count
+    np.testing.assert_array_equal(theirs.score, mine.score)
+    assert torch.equal(theirs.contrast, mine.contrast)
 
 
 def test_period_check_takes_a_contrast_computed_ahead(canvas):

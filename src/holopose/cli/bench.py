@@ -138,16 +138,21 @@ def bench_track_stress_cmd(frames: int | None, seed: int, as_json: bool) -> None
 @click.option("--reread-every", type=int, default=0, show_default=True)
 @click.option("--threads", type=int, default=1, show_default=True,
               help="torch threads (the period check's worker thread takes a second core).")
-@click.option("--check-ahead/--no-check-ahead", default=None,
-              help="The period check's survey on a worker thread, during the lobes (default: "
-                   "when a core is left beyond --threads).")
+@click.option("--check-ahead", "check_ahead",
+              type=click.Choice(["auto", "process", "thread", "off"]), default="auto",
+              show_default=True,
+              help="Where the period check's survey runs during the lobes: a child process, "
+                   "a worker thread, or off (after the lobes); auto: a process when a core "
+                   "is left beyond --threads.")
+@click.option("--no-check-ahead", "check_ahead", flag_value="off",
+              help="Same as --check-ahead off.")
 @click.option("--switch-interval-ms", type=float, default=None,
               help="The interpreter's thread switch interval while tracking, ms (default "
                    "0.5; 0: leave Python's own, 5 ms).")
 @_json_opt
 @_friendly
 def bench_latency_cmd(fps: float, frames: int, queue_size: int, unique_frames: int,
-                      reread_every: int, threads: int, check_ahead: bool | None,
+                      reread_every: int, threads: int, check_ahead: str,
                       switch_interval_ms: float | None, as_json: bool) -> None:
     """Frame arrival to pose received by a client of the TCP stream (1024 x 1024, paced)."""
     from holopose.track.live import latency_benchmark
@@ -158,7 +163,9 @@ def bench_latency_cmd(fps: float, frames: int, queue_size: int, unique_frames: i
                 else None if switch_interval_ms == 0 else switch_interval_ms / 1e3)
     rec = latency_benchmark(fps=fps, frames=frames, queue_size=queue_size,
                             unique_frames=unique_frames, reread_every=reread_every,
-                            check_ahead=check_ahead, switch_interval_s=interval,
+                            check_ahead={"auto": None, "off": False}.get(check_ahead,
+                                                                         check_ahead),
+                            switch_interval_s=interval,
                             progress=not as_json)
     _emit(as_json, rec, f"{rec['frames']} frames at {rec['fps']:g} frames/s "
                         f"({rec['shape'][0]} x {rec['shape'][1]}, {rec['torch_threads']} "

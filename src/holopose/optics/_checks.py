@@ -1,6 +1,7 @@
 """Input checks shared by every public function: one place, one wording."""
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -47,7 +48,10 @@ def as_real_image(image: Any, *, name: str = "hologram", batch: bool = False,
         else integral_input
     tensor = tensor.to(device=device, dtype=torch.float32)
     # Integers are always finite: the check costs as much as an FFT on a 1 MP frame.
-    if not integral and not bool(torch.isfinite(tensor).all()):
+    # A NaN or an infinity makes the sum non-finite (a sum that overflows, too: then the full
+    # check passes): one pass instead of isfinite's several.
+    if not integral and not math.isfinite(float(tensor.sum())) \
+            and not bool(torch.isfinite(tensor).all()):
         bad = int((~torch.isfinite(tensor)).sum())
         raise ValueError(f"{name} contains {bad} NaN or infinite value(s)")
     if not allow_constant:

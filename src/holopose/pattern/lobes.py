@@ -212,6 +212,9 @@ class LobeMeter:
         self.m2_noise = (float((w2x * self.u ** 2).sum() / w2x.sum()),
                          float((w2y * self.v ** 2).sum() / w2y.sum()))
         self.u32, self.v32 = self.u.float(), self.v.float()
+        # Per set of measured orders: their index by rounded order, and each pair's indices
+        # (a tracked frame measures the same orders every time).
+        self._order_tables: dict[bytes, tuple[dict, dict]] = {}
         self.carrier = np.array(setup.carrier_cpp, dtype=np.float64)
         self.g_nominal = setup.pixel_um / setup.pattern.period_um
         # The DC (the specular wave) moves with the surface tilt, 2 tan(beta) / lambda: it is
@@ -292,6 +295,11 @@ class LobeMeter:
         only = None if isinstance(second, bool) else int(second)
         xx = slice(None, k) if only is None else slice(only, only + 1)
         cols = [cx, sx, cx[:k] * u, sx[:k] * u, cx[xx] * u2, sx[xx] * u2]
+        # Zero columns up to a multiple of 8: MKL's single-thread product is slower on a
+        # ragged last tile (44 columns took 1.8 ms, 48 columns 1.4 ms, on 1024 x 1024).
+        pad = -sum(len(c) for c in cols) % 8
+        if pad:
+            cols.append(torch.zeros((pad, cx.shape[1]), dtype=cx.dtype))
         kernel = torch.cat(cols, 0).T.contiguous()
         n = k + j
         kx = k if only is None else 1
@@ -307,7 +315,7 @@ class LobeMeter:
         def block(b: int) -> torch.Tensor:
             (c0, c1), (s0, s1) = edges[2 * b:2 * b + 2], edges[2 * b + 1:2 * b + 3]
             return torch.complex(rows[:, c0:c1], rows[:, s0:s1])
-        ey = torch.polar(torch.ones_like(ay), ay).T                    # (H, K+J)
+        ey = torch.complex(torch.cos(ay), torch.sin(ay)).T             # (H, K+J)
         r = block(0)
         a = (ey * r).sum(0).numpy()
         ru, ruu = block(1), block(2)
@@ -565,10 +573,24 @@ class LobeMeter:
         phase = phase - self.pupil_phase_at(obj)
         lam = self.setup.wavelength_um
         kz = np.sqrt(np.clip(1 / lam ** 2 - (obj ** 2).sum(1), 0, None)) - 1 / lam
-        index = {tuple(np.round(o, 6)): i for i, o in enumerate(orders)}
+        table = self._order_tables.get(orders.tobytes())
+        if table is None:
+            table = ({tuple(np.round(o, 6)): i for i, o in enumerate(orders)}, {})
+            self._order_tables[orders.tobytes()] = table
+        index, memo = table
 
         def pair(o: tuple[float, float]) -> tuple[int, int]:
-            return index[tuple(np.round(o, 6))], index[tuple(np.round((-o[0], -o[1]), 6))]
+            got = memo.get(o)
+            if got is None:
+                got = memo[o] = (index[tuple(np.round(o, 6))],
+                                 index[tuple(np.round((-o[0], -o[1]), 6))])
+            return got
+
+        def rounded(o: tuple[float, float]) -> tuple[float, float]:
+            got = memo.get(("rounded", o))
+            if got is None:
+                got = memo[("rounded", o)] = tuple(np.round(o, 6))
+            return got
 
         # Pair sums: S = A + 2 pi Z d, d = 2 kz(t) - kz(t + o) - kz(t - o).
         positive = [o for o in map(tuple, orders) if (o[0] > 0 or (o[0] == 0 and o[1] > 0))]
@@ -580,7 +602,7 @@ class LobeMeter:
             if snr[i] < MIN_SNR or snr[j] < MIN_SNR:
                 continue
             lobe_pairs.append((i, j))
-            rows.append((phase[i] + phase[j] - self.dot_pair_phase.get(tuple(np.round(o, 6)), 0.0),
+            rows.append((phase[i] + phase[j] - self.dot_pair_phase.get(rounded(o), 0.0),
                          2 * kz[0] - kz[i] - kz[j],
                          math.hypot(sig[i], sig[j]), o))
         s = np.array([r[0] for r in rows])
@@ -672,7 +694,11 @@ class LobeMeter:
             return (math.nan, math.nan)
         design = np.stack([np.ones(len(orders)), orders[:, 0], orders[:, 1]], 1)
         # The axes differ by a common factor of every lobe's sigma: one inverse serves both.
-        unit = float(np.linalg.pinv(design.T @ (design * magnitude[:, None] ** 2))[0, 0])
+        normal = design.T @ (design * magnitude[:, None] ** 2)
+        try:
+            unit = float(np.linalg.inv(normal)[0, 0])
+        except np.linalg.LinAlgError:
+            unit = float(np.linalg.pinv(normal)[0, 0])
         out = [noise * math.sqrt(m2n / 2) / (2 * math.pi * m2) * math.sqrt(max(unit, 0.0))
                for m2, m2n in zip(self.m2, self.m2_noise)]
         return (out[0], out[1])
@@ -682,8 +708,15 @@ class LobeMeter:
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Weighted least squares of f = carrier + t + n1 g1 + n2 g2 (per axis)."""
         design = np.stack([np.ones(len(orders)), orders[:, 0], orders[:, 1]], 1)
-        sw = np.sqrt(weight / weight.max())[:, None]
-        sol, *_ = np.linalg.lstsq(design * sw, f * sw, rcond=None)   # (3, 2)
+        w = (weight / weight.max())[:, None]
+        # The normal equations (3 x 3): a tenth of lstsq's cost; lstsq where they are
+        # ill-conditioned (lobes too weak to fix the lattice).
+        normal = design.T @ (design * w)
+        if np.linalg.det(normal) > 1e-10 * float(np.prod(np.diag(normal))):
+            sol = np.linalg.solve(normal, design.T @ (f * w))            # (3, 2)
+        else:
+            sw = np.sqrt(w)
+            sol, *_ = np.linalg.lstsq(design * sw, f * sw, rcond=None)
         return sol[1], sol[2], sol[0]   # g1, g2, and carrier + tilt
 
     def _coarse_z(self, rows: list) -> float:
@@ -723,8 +756,8 @@ class LobeMeter:
             design.append((2 * n1, 2 * n2))
             wts.append(1 / s ** 2 if s > 0 else 0.0)
         design_a, values_a, w = np.array(design, float), np.array(values), np.array(wts)
-        sol, *_ = np.linalg.lstsq(design_a * np.sqrt(w)[:, None], values_a * np.sqrt(w),
-                                  rcond=None)
+        # Weighted least squares through the normal equations, whose inverse is wanted anyway.
         cov = np.linalg.inv(design_a.T @ (design_a * w[:, None]))
+        sol = cov @ (design_a.T @ (w * values_a))
         theta = tuple(float(math.remainder(x, math.pi)) for x in sol)
         return theta, (float(math.sqrt(cov[0, 0])), float(math.sqrt(cov[1, 1])))

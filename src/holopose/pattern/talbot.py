@@ -103,6 +103,28 @@ def _refine(s: np.ndarray, d: np.ndarray, w: np.ndarray, z: float, steps: int = 
     """Unwrap every pair against Z, fit (A, Z) by weighted least squares; ``steps`` times.
 
     Returns (Z, A, unwrapped sums, residuals, the 2 x 2 inverse normal matrix)."""
+    x = 2 * np.pi * d
+    # The weighted normal equations of s = A + x Z, solved in closed form (a 2 x 2 system:
+    # what np.linalg.lstsq does, at a tenth of its cost on a tracked frame).
+    sw_, sx, sxx = float(w.sum()), float(w @ x), float(w @ (x * x))
+    det = sw_ * sxx - sx * sx
+    if not det > 1e-9 * sw_ * sxx:     # Z coefficients all alike: the old least squares
+        return _refine_lstsq(s, d, w, z, steps)
+    cov = np.array([[sxx, -sx], [-sx, sw_]]) / det
+    for _ in range(steps):
+        a = float(np.angle(np.sum(w * np.exp(1j * (s - z * x)))))
+        pred = a + z * x
+        unwrapped = pred + wrap_rad(s - pred)
+        wy, wxy = float(w @ unwrapped), float(w @ (x * unwrapped))
+        a, z = (sxx * wy - sx * wxy) / det, (sw_ * wxy - sx * wy) / det
+    res = unwrapped - (a + z * x)
+    return z, a, unwrapped, res, cov
+
+
+def _refine_lstsq(s: np.ndarray, d: np.ndarray, w: np.ndarray, z: float, steps: int
+                  ) -> tuple[float, float, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_refine` by a least-squares solver (its minimum-norm answer when the pairs'
+    Z coefficients are alike and the normal equations are singular)."""
     design = np.stack([np.ones(len(s)), 2 * np.pi * d], 1)
     sw = np.sqrt(w)
     for _ in range(steps):
@@ -112,7 +134,7 @@ def _refine(s: np.ndarray, d: np.ndarray, w: np.ndarray, z: float, steps: int = 
         sol, *_ = np.linalg.lstsq(design * sw[:, None], unwrapped * sw, rcond=None)
         a, z = float(sol[0]), float(sol[1])
     res = unwrapped - design @ sol
-    cov = np.linalg.inv(design.T @ (design * w[:, None]))
+    cov = np.linalg.pinv(design.T @ (design * w[:, None]))
     return z, a, unwrapped, res, cov
 
 

@@ -269,7 +269,7 @@ def latency_benchmark(*, fps: float = 100.0, frames: int = 1000, queue_size: int
                       unique_frames: int = 400, setup: SetUp | None = None, seed: int = 0,
                       reread_every: int = 0, period_check: bool = True,
                       amplitude_um: float = 200.0, rest_s: float = 1.0,
-                      check_ahead: bool | None = None,
+                      check_ahead: bool | str | None = None,
                       switch_interval_s: float | None = SWITCH_INTERVAL_S,
                       progress: bool = True) -> dict[str, Any]:
     """Frame arrival to pose received, through the whole live path, on this machine.
@@ -330,6 +330,7 @@ def latency_benchmark(*, fps: float = 100.0, frames: int = 1000, queue_size: int
                       check_ahead=check_ahead)
     for k in range(4):     # warm the meters (their grids, every path)
         tracker.update(imgs[n_rest + k], index=k)
+    tracker.start_check_ahead()    # its child process ready before the first paced frame
     tracker.reset()
     tracker.reset_counters()
     import os
@@ -356,6 +357,7 @@ def latency_benchmark(*, fps: float = 100.0, frames: int = 1000, queue_size: int
         client.wait(timeout=60)
         with open(out) as fh:
             got = json.load(fh)
+    tracker.close()
     rows = got["rows"]
     lat = np.array([r[4] for r in rows])
     frames_rx = np.array([r[0] for r in rows])
@@ -388,7 +390,7 @@ def latency_benchmark(*, fps: float = 100.0, frames: int = 1000, queue_size: int
         "source_late_ms": {"p99": float(np.percentile(late, 99)), "max": float(late.max())},
         "wall_s": wall, "simulate_s": sim_s, "torch_threads": torch.get_num_threads(),
         "reread_every": reread_every, "period_check": period_check,
-        "check_ahead": tracker.check_ahead,
+        "check_ahead": tracker.check_ahead, "check_ahead_in": tracker.check_ahead_in,
         "switch_interval_ms": (None if switch_interval_s is None
                                else 1e3 * float(switch_interval_s)),
         "max_speed_um_per_frame": float(np.hypot(*np.diff(path[:, :2], axis=0).T).max()),

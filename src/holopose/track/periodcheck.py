@@ -128,25 +128,33 @@ class PeriodCheck:
                                      origin_px=(o_r + self.r0, o_c + self.c0))
         self.scale = n / self.focus.out_shape[1]
 
-    def contrast(self, img: torch.Tensor, z_um: float, tilt_cpp: Any) -> torch.Tensor:
+    def contrast(self, img: torch.Tensor, z_um: float, tilt_cpp: Any, *,
+                 patch: bool = False) -> torch.Tensor:
         """The patch's dot contrast in focus at ``z_um`` (float32, the focused grid): what
         :meth:`check` samples. It needs no lattice, so a tracker can compute it from its
         predicted Z and tilt while the frame's lobes are measured.
 
         Args:
-            img: the frame, float32 (H, W), checked.
+            img: the frame, float32 (H, W), checked; with ``patch``, its central patch
+                (``n`` x ``n``, rows ``r0`` and columns ``c0`` on: what a
+                :class:`holopose.track.survey_worker.SurveyWorker` hands its child).
             z_um: refocus distance, um.
             tilt_cpp: the object wave's offset from the carrier (2,), cycles/px of the frame.
         """
         n = self.n
-        patch = img[self.r0:self.r0 + n, self.c0:self.c0 + n]
+        if patch:
+            if tuple(img.shape) != (n, n):
+                raise ValueError(f"a patch must be {n} x {n} px, got {tuple(img.shape)}")
+        else:
+            img = img[self.r0:self.r0 + n, self.c0:self.c0 + n]
+        patch_img = img
         field = self.focus.field(None, z_um, tilt_cpp=tuple(float(t) for t in tilt_cpp),
-                                 block=self.focus._spectrum(patch.contiguous()))
+                                 block=self.focus._spectrum(patch_img.contiguous()))
         return _contrast(field.values)
 
     def survey(self, img: torch.Tensor, *, x_um: float, y_um: float, z_um: float,
                g: tuple[np.ndarray, np.ndarray], tilt_cpp: Any,
-               contrast: torch.Tensor | None = None) -> PeriodSurvey:
+               contrast: torch.Tensor | None = None, patch: bool = False) -> PeriodSurvey:
         """The code bits around a pose: the heavy half of :meth:`check`, which
         :meth:`decide` completes. The contrast is sampled at the sites that the pose puts in
         the patch and correlated with the layout at the pose's site and at every site up to
@@ -166,8 +174,10 @@ class PeriodCheck:
             tilt_cpp: the object wave's offset from the carrier, cycles/px of the frame.
             contrast: :meth:`contrast` of this frame, already computed (at a Z within
                 :data:`CONTRAST_Z_TOLERANCE_UM` of ``z_um``); None computes it here.
+            patch: ``img`` is the frame's central patch only (as :meth:`contrast`).
         """
-        image = self.contrast(img, z_um, tilt_cpp) if contrast is None else contrast
+        image = (self.contrast(img, z_um, tilt_cpp, patch=patch) if contrast is None
+                 else contrast)
         p = self.setup.pattern.period_um
         ic, jc = round(x_um / p), round(y_um / p)
         phases = (2 * math.pi * (x_um / p - ic), 2 * math.pi * (y_um / p - jc))

@@ -25,7 +25,9 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 import time
+import warnings
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from typing import Any
@@ -41,6 +43,7 @@ from holopose.track.motion import MotionModel
 from holopose.track.periodcheck import (CONTRAST_Z_TOLERANCE_UM, SURVEY_TOLERANCE_PERIODS,
                                         PeriodCheck)
 from holopose.track.records import POSE_COLUMNS, REMEASURE_REASONS
+from holopose.track.survey_worker import START_TIMEOUT_S, SurveyWorker
 
 __all__ = ["Tracker", "TrackedPose"]
 
@@ -53,6 +56,10 @@ GATE_PERIODS = 1.0
 #: An absolute measurement farther than this from the motion model's prediction (periods)
 #: starts the model again from it (a jump: the velocity before it means nothing after it).
 RESTART_PERIODS = 0.25
+#: Tracked frames before a ``check_ahead="process"`` tracker starts its child process (a
+#: second or two to start, on the thread path meanwhile); :meth:`Tracker.start_check_ahead`
+#: starts it at once.
+PROCESS_AFTER_TRACKED = 10
 #: Largest Z innovation accepted without a full measurement, um.
 MAX_Z_STEP_UM = 10.0
 #: Largest change of a lattice vector from its prediction in one frame, cycles/px (the lobes'
@@ -159,18 +166,24 @@ class Tracker:
             Off, a jump of a multiple of three periods that the motion model did not expect
             (27 um on the default set-up, in one frame) is caught only by the next code
             re-read.
-        check_ahead: survey the period check's code bits at the predicted pose on a worker
-            thread while the frame's lobes are measured (:meth:`holopose.track.periodcheck.
-            PeriodCheck.survey`: the two overlap on a second core, a few ms a frame less on
-            the default set-up), and decide on the measured pose from it when the two agree
-            within ``SURVEY_TOLERANCE_PERIODS`` in X, Y and ``CONTRAST_Z_TOLERANCE_UM`` in Z
-            (else the check runs again at the measured pose, reusing the contrast image when
-            Z agrees); False checks after the lobes, on the calling thread. None (default):
-            on when the process has a core beyond torch's intra-op threads (the cores it may
-            run on, ``os.sched_getaffinity``, against ``torch.get_num_threads()``); the worker
-            would otherwise fight the lobes' matrix product for the cores (on 2 cores with 2
-            torch threads the tracked frame took 12 ms instead of 8:
-            ``torch.set_num_threads(1)`` there).
+        check_ahead: survey the period check's code bits at the predicted pose while the
+            frame's lobes are measured (:meth:`holopose.track.periodcheck.PeriodCheck.survey`:
+            the two overlap on a second core), and decide on the measured pose from it when
+            the two agree within ``SURVEY_TOLERANCE_PERIODS`` in X, Y and
+            ``CONTRAST_Z_TOLERANCE_UM`` in Z (else the check runs again at the measured pose,
+            reusing the contrast image when Z agrees). ``"process"`` (or True): in a child
+            process (:class:`holopose.track.survey_worker.SurveyWorker`, started after
+            :data:`PROCESS_AFTER_TRACKED` tracked frames or by :meth:`start_check_ahead`;
+            until it is ready, a second or two, on a worker thread); on a
+            thread the survey and the lobes wait on each other for the interpreter's lock and
+            save little (on the default set-up 8.6-9.9 ms for both against 5.5 ms for the
+            lobes alone). ``"thread"``: on a worker thread. False: after the lobes, on the
+            calling thread. None (default): ``"process"`` when the process has a core beyond
+            torch's intra-op threads (the cores it may run on, ``os.sched_getaffinity``,
+            against ``torch.get_num_threads()``), else False: the survey would fight the
+            lobes' matrix product for the cores (``torch.set_num_threads(1)`` on 2 cores).
+            :meth:`close` ends the child (so does the tracker's garbage collection, and the
+            end of this process).
 
     ``counts`` holds the number of frames of each mode, ``remeasures`` the full measurements by
     reason (:data:`holopose.track.records.REMEASURE_REASONS`), ``slips_caught`` the tracked
@@ -183,7 +196,7 @@ class Tracker:
                  reread_every: int = 25, z_prior_um: float | None = None,
                  crop: int | tuple[int, int] | str = "auto",
                  motion: MotionModel | None = None, gate_periods: float = GATE_PERIODS,
-                 period_check: bool = True, check_ahead: bool | None = None):
+                 period_check: bool = True, check_ahead: bool | str | None = None):
         if not isinstance(setup, SetUp):
             raise TypeError(f"setup must be a holopose.SetUp, got {type(setup).__name__}")
         if not isinstance(reread_every, int) or reread_every < 0:
@@ -199,12 +212,22 @@ class Tracker:
         self.crop = crop
         self.gate_periods = float(gate_periods)
         self.use_period_check = bool(period_check)
+        if check_ahead not in (None, True, False, "process", "thread"):
+            raise ValueError(f"check_ahead must be None, True, False, 'process' or 'thread', "
+                             f"got {check_ahead!r}")
         if check_ahead is None:
             cores = (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
                      else os.cpu_count() or 1)
             check_ahead = cores > torch.get_num_threads()
+        if check_ahead is True:
+            check_ahead = "process"
+        if check_ahead == "process" and sys.platform == "win32":
+            check_ahead = "thread"     # the worker's pipes are waited on with select()
         self.check_ahead = bool(check_ahead)
+        #: where the survey ahead runs: "process", "thread", or "" (no survey ahead)
+        self.check_ahead_in = check_ahead if check_ahead else ""
         self._pool: ThreadPoolExecutor | None = None
+        self._worker: SurveyWorker | None = None
         self.shape: tuple[int, int] | None = tuple(shape) if shape is not None else None
         self.meter: AbsoluteMeter | None = None
         self.period_check: PeriodCheck | None = None
@@ -223,8 +246,53 @@ class Tracker:
         self.slips_caught = 0
         #: period checks decided from the survey made ahead, and those made again after the
         #: lobes (the measured pose too far from the prediction)
-        self.checks_ahead = {"decided": 0, "redone": 0}
+        self.checks_ahead = {"decided": 0, "redone": 0, "in_process": 0}
         self._seq = 0
+
+    def start_check_ahead(self, wait_s: float = START_TIMEOUT_S) -> bool:
+        """Start the check-ahead child process now (it starts by itself at the first tracked
+        frame) and wait up to ``wait_s`` for it: a live loop that must not begin on the
+        slower thread path calls it after its first frame. False if there is none to start
+        (``check_ahead_in`` is not "process", or no frame has fixed the shape yet) or it
+        did not start (then the survey runs on a thread, and a warning said why)."""
+        if self.check_ahead_in != "process" or self.shape is None or not self.use_period_check:
+            return False
+        self._meter(self.shape)
+        worker = self._survey_worker()
+        return worker is not None and worker.wait_ready(wait_s)
+
+    def close(self) -> None:
+        """End the check-ahead worker (child process or thread); the tracker stays usable
+        (a later tracked frame starts a new one)."""
+        if self._worker is not None:
+            self._worker.close()
+            self._worker = None
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
+
+    def __enter__(self) -> "Tracker":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    def _survey_worker(self, start: bool = True) -> "SurveyWorker | None":
+        if self._worker is None and self.check_ahead_in == "process" and start:
+            assert self.shape is not None
+            try:
+                self._worker = SurveyWorker(self.setup, self.shape)
+            except OSError as exc:
+                self._worker_failed(f"could not start ({exc})")
+        return self._worker
+
+    def _worker_failed(self, why: str) -> None:
+        warnings.warn(f"the period check's survey process {why}: surveying on a thread "
+                      f"from now on", RuntimeWarning, stacklevel=3)
+        if self._worker is not None:
+            self._worker.close()
+        self._worker = None
+        self.check_ahead_in = "thread"
 
     def note_error(self) -> None:
         """Count a frame that could not be measured (unreadable, or refused by :meth:`update`);
@@ -345,7 +413,8 @@ class Tracker:
         meter = self._meter(tuple(img.shape))
         p = self.setup.pattern.period_um
         sample = img[::8, ::8]    # a blank frame is blank everywhere; 1/64 of it says so
-        if float(sample.max()) == float(sample.min()):
+        low, high = torch.aminmax(sample)
+        if float(low) == float(high):
             self._lose()
             return self._record(index, t_s, None, "lost", t0, note="blank frame (constant)")
 
@@ -371,17 +440,37 @@ class Tracker:
         dalpha = pa - last.alpha
         gx_p, gy_p = _rotate(last.gx, dalpha), _rotate(last.gy, dalpha)
         ahead: Future | None = None
+        in_process = False
         if self.period_check is not None and self.check_ahead:
-            if self._pool is None:
-                self._pool = ThreadPoolExecutor(1, thread_name_prefix="holopose-period-check")
-            ahead = self._pool.submit(self.period_check.survey, img, x_um=px, y_um=py,
-                                      z_um=pz, g=(gx_p, gy_p), tilt_cpp=last.tilt)
+            survey_at = dict(x_um=px, y_um=py, z_um=pz, g=(gx_p, gy_p), tilt_cpp=last.tilt)
+            # A stream, not a handful of frames, is worth a child process.
+            worker = self._survey_worker(start=self.counts["track"] >= PROCESS_AFTER_TRACKED)
+            if worker is not None and worker.poll_ready():
+                try:
+                    worker.submit(img, **survey_at)
+                    in_process = True
+                except RuntimeError:
+                    self._worker_failed(worker.failed)
+            elif worker is not None and worker.failed:
+                self._worker_failed(worker.failed)
+            if not in_process:
+                if self._pool is None:
+                    self._pool = ThreadPoolExecutor(1,
+                                                    thread_name_prefix="holopose-period-check")
+                ahead = self._pool.submit(self.period_check.survey, img, **survey_at)
         # A frame due for its code re-read keeps every code lobe for it (a full product).
         reread_due = bool(self.reread_every) and self._since_read + 1 >= self.reread_every
         lm = meter.lobes._measure(img, time.perf_counter(), (gx_p, gy_p, last.tilt), pz,
                                   None, None, code_phases=True, lean=not reread_due)
         # Waited for on every path: the next frame's survey must not queue behind it.
         survey = ahead.result() if ahead is not None else None
+        if in_process:
+            assert self._worker is not None
+            try:
+                survey = self._worker.result()
+                self.checks_ahead["in_process"] += 1
+            except RuntimeError:
+                self._worker_failed(self._worker.failed)
         if survey is not None and not (lm.found
                                        and abs(lm.z_um - pz) <= CONTRAST_Z_TOLERANCE_UM):
             survey = None
@@ -424,7 +513,7 @@ class Tracker:
                 verdict = self.period_check.decide(survey, x_um=x, y_um=y)
                 self.checks_ahead["decided"] += 1
             else:
-                self.checks_ahead["redone"] += int(ahead is not None)
+                self.checks_ahead["redone"] += int(ahead is not None or in_process)
                 verdict = self.period_check.check(
                     img, x_um=x, y_um=y, z_um=lm.z_um, g=(g1, g2),
                     tilt_cpp=np.asarray(lm.tilt_cpp),

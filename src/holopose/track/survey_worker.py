@@ -1,0 +1,280 @@
+"""`SurveyWorker`: the period check's survey in a child process, beside the tracking thread.
+
+A tracker surveys each frame's code bits at the predicted pose while it measures the frame's
+lobes (:meth:`holopose.track.periodcheck.PeriodCheck.survey`, :class:`holopose.track.Tracker`
+``check_ahead``). On a worker *thread* the two share the interpreter's lock: the survey's many
+small steps and the lobes' many small steps wait on each other, and on the default set-up the
+pair took 8.6-9.9 ms where the lobes alone take 5.5 ms and the survey 4.2 ms
+(`benchmarks/latency_parts.py`). In a child process they share nothing but a memory map:
+
+- the parent copies the check's central patch (384 x 384 px on the default set-up, 0.6 MB)
+  into the map and writes one JSON line (the predicted pose) on the child's stdin;
+- the child surveys the patch with its own :class:`PeriodCheck` (built from the same set-up
+  and shape, so the same patch grid), writes the scores and the contrast image into the map,
+  and answers one JSON line;
+- the parent reads the line after its lobes, and the survey from the map.
+
+The child is a fresh interpreter running :func:`main` (not :mod:`multiprocessing`, whose
+spawned children import the parent's main script again), started when the tracker wants it;
+until it says it is ready (its imports take a second or two) the tracker surveys on its own thread. The
+map's file is unlinked as soon as both ends hold it, so nothing is left behind, whatever way
+either process ends; the child ends when its stdin closes (the parent closed the worker, or
+ended).
+"""
+from __future__ import annotations
+
+import json
+import mmap
+import os
+import select
+import subprocess
+import sys
+import tempfile
+import weakref
+from typing import Any
+
+import numpy as np
+import torch
+
+from holopose.optics.setup import SetUp
+from holopose.track.periodcheck import PeriodCheck, PeriodSurvey
+
+__all__ = ["SurveyWorker"]
+
+#: Longest wait for a survey's answer, s: far beyond the 4 ms one takes, short of a stalled
+#: control loop. A worker that misses it is closed and the tracker surveys on its own thread.
+ANSWER_TIMEOUT_S = 1.0
+#: Longest wait for the child to start (its imports), s, when :meth:`SurveyWorker.wait_ready`
+#: is asked to wait.
+START_TIMEOUT_S = 60.0
+
+
+def _layout(check: PeriodCheck) -> tuple[tuple[int, int], int, tuple[int, int], int, int]:
+    """Offsets in the map: the patch (float32 n x n), the scores (float64 (2r+1)^2), the
+    contrast image (float32, the focused grid); the map's size."""
+    n = check.n
+    side = 2 * check.reach + 1
+    cshape = tuple(int(s) for s in check.focus.out_shape)
+    patch_bytes = 4 * n * n
+    score_at = patch_bytes
+    contrast_at = score_at + 8 * side * side
+    size = contrast_at + 4 * cshape[0] * cshape[1]
+    return (n, n), score_at, cshape, contrast_at, size
+
+
+class SurveyWorker:
+    """A child process that runs :meth:`PeriodCheck.survey` on frames of one shape.
+
+    Args:
+        setup: the set-up (the child rebuilds it from :meth:`SetUp.to_dict`).
+        shape: (H, W) of the frames.
+
+    Use :meth:`submit` with a frame and a pose, then :meth:`result` for its
+    :class:`PeriodSurvey`; one survey at a time. :attr:`ready` says whether the child has
+    started; :attr:`failed` holds why it stopped, if it did (the worker is then closed).
+    """
+
+    def __init__(self, setup: SetUp, shape: tuple[int, int]):
+        if not isinstance(setup, SetUp):
+            raise TypeError(f"setup must be a holopose.SetUp, got {type(setup).__name__}")
+        self.check = PeriodCheck(setup, tuple(shape))
+        self._patch_shape, self._score_at, self._cshape, self._contrast_at, size = \
+            _layout(self.check)
+        folder = "/dev/shm" if os.path.isdir("/dev/shm") else None
+        fd, path = tempfile.mkstemp(prefix="holopose-survey-", dir=folder)
+        try:
+            os.ftruncate(fd, size)
+            self._map = mmap.mmap(fd, size)
+        finally:
+            os.close(fd)
+        self._path: str | None = path
+        env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+        self._proc = subprocess.Popen(
+            [sys.executable, "-c", "import sys; from holopose.track.survey_worker import main; "
+             "sys.exit(main())", path],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env, text=True, bufsize=1)
+        assert self._proc.stdin is not None and self._proc.stdout is not None
+        self._proc.stdin.write(json.dumps({"setup": setup.to_dict(),
+                                           "shape": list(self.check.shape)}) + "\n")
+        self._proc.stdin.flush()
+        self.ready = False
+        self.failed = ""
+        self._pending = False
+        self._finalizer = weakref.finalize(self, _shut, self._proc, path)
+        r0, c0 = self.check.r0, self.check.c0
+        self._rows = slice(r0, r0 + self._patch_shape[0])
+        self._cols = slice(c0, c0 + self._patch_shape[1])
+        self._patch = np.frombuffer(self._map, dtype=np.float32,
+                                    count=self._patch_shape[0] * self._patch_shape[1]
+                                    ).reshape(self._patch_shape)
+
+    # ------------------------------------------------------------------ protocol
+    def _line(self, timeout_s: float) -> str | None:
+        """One line from the child within ``timeout_s`` (None: not yet); raises on its end."""
+        out = self._proc.stdout
+        assert out is not None
+        readable, _, _ = select.select([out], [], [], max(0.0, timeout_s))
+        if not readable:
+            return None
+        line = out.readline()
+        if not line:
+            raise RuntimeError(f"the survey worker ended (exit code {self._proc.poll()})")
+        return line
+
+    def _fail(self, why: str) -> None:
+        self.failed = why
+        self.close()
+
+    def poll_ready(self, timeout_s: float = 0.0) -> bool:
+        """Whether the child has started, waiting up to ``timeout_s`` for it."""
+        if self.ready or self.failed:
+            return self.ready
+        try:
+            line = self._line(timeout_s)
+        except (RuntimeError, OSError, ValueError) as exc:
+            self._fail(str(exc))
+            return False
+        if line is None:
+            return False
+        if line.strip() != "ready":
+            self._fail(f"the survey worker said {line.strip()!r} instead of 'ready'")
+            return False
+        self.ready = True
+        if self._path is not None:       # both ends hold the map now: nothing to leave behind
+            try:
+                os.unlink(self._path)
+            except OSError:
+                pass
+            self._path = None
+        return True
+
+    def wait_ready(self, timeout_s: float = START_TIMEOUT_S) -> bool:
+        """Wait for the child to start; False if it did not (``failed`` says why)."""
+        return self.poll_ready(timeout_s)
+
+    def submit(self, img: torch.Tensor, *, x_um: float, y_um: float, z_um: float,
+               g: tuple[Any, Any], tilt_cpp: Any) -> None:
+        """Start the survey of ``img`` (the frame, float32 (H, W), checked) at a pose; the
+        arguments are :meth:`PeriodCheck.survey`'s."""
+        if not self.ready:
+            raise RuntimeError("the survey worker has not started (see poll_ready)")
+        if self._pending:
+            raise RuntimeError("one survey at a time: read the last one's result first")
+        self._patch[...] = img[self._rows, self._cols].numpy()
+        job = {"x": float(x_um), "y": float(y_um), "z": float(z_um),
+               "g": [[float(c) for c in v] for v in g],
+               "tilt": [float(t) for t in tilt_cpp]}
+        try:
+            assert self._proc.stdin is not None
+            self._proc.stdin.write(json.dumps(job) + "\n")
+            self._proc.stdin.flush()
+        except (OSError, ValueError) as exc:
+            self._fail(f"the survey worker stopped taking work ({exc})")
+            raise RuntimeError(self.failed) from exc
+        self._pending = True
+
+    def result(self, timeout_s: float = ANSWER_TIMEOUT_S) -> PeriodSurvey:
+        """The survey started by the last :meth:`submit`.
+
+        Raises:
+            RuntimeError: the child did not answer within ``timeout_s`` or ended (the worker
+                is closed; ``failed`` says why).
+        """
+        if not self._pending:
+            raise RuntimeError("no survey submitted")
+        self._pending = False
+        try:
+            line = self._line(timeout_s)
+        except (RuntimeError, OSError, ValueError) as exc:
+            self._fail(str(exc))
+            raise RuntimeError(self.failed) from exc
+        if line is None:
+            self._fail(f"the survey worker did not answer within {timeout_s:g} s")
+            raise RuntimeError(self.failed)
+        msg = json.loads(line)
+        if "error" in msg:
+            self._fail(f"the survey worker failed: {msg['error']}")
+            raise RuntimeError(self.failed)
+        side = 2 * self.check.reach + 1
+        score = None
+        if msg["scored"]:
+            score = np.frombuffer(self._map, dtype=np.float64, count=side * side,
+                                  offset=self._score_at).reshape(side, side).copy()
+        contrast = torch.from_numpy(np.frombuffer(
+            self._map, dtype=np.float32, count=self._cshape[0] * self._cshape[1],
+            offset=self._contrast_at).reshape(self._cshape).copy())
+        return PeriodSurvey(tuple(msg["site"]), score, int(msg["count"]),
+                            tuple(msg["pose"]), contrast, msg["reason"])
+
+    def close(self) -> None:
+        """End the child and free the map (idempotent)."""
+        self._pending = False
+        self.ready = False
+        self._finalizer()
+
+    def __enter__(self) -> "SurveyWorker":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+
+def _shut(proc: subprocess.Popen, path: str | None) -> None:
+    for stream in (proc.stdin, proc.stdout):
+        try:
+            if stream is not None:
+                stream.close()
+        except OSError:
+            pass
+    try:
+        proc.wait(timeout=0.5)     # it ends at its stdin's end, once its imports are done
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+    if path is not None:
+        try:
+            os.unlink(path)
+        except OSError:
+            pass
+
+
+def main(argv: list[str] | None = None) -> int:
+    """The child (``python -c "...main()" MAP``): a JSON line with the set-up and shape on
+    stdin first, then one JSON line per survey; an answer line for each on stdout."""
+    args = sys.argv[1:] if argv is None else argv
+    torch.set_num_threads(1)
+    first = sys.stdin.readline()
+    if not first:
+        return 0
+    spec = json.loads(first)
+    check = PeriodCheck(SetUp.from_dict(spec["setup"]), tuple(spec["shape"]))
+    patch_shape, score_at, cshape, contrast_at, size = _layout(check)
+    with open(args[0], "r+b") as fh:
+        buf = mmap.mmap(fh.fileno(), size)
+    patch = torch.from_numpy(np.frombuffer(buf, dtype=np.float32,
+                                           count=patch_shape[0] * patch_shape[1]
+                                           ).reshape(patch_shape))
+    side = 2 * check.reach + 1
+    score_out = np.frombuffer(buf, dtype=np.float64, count=side * side,
+                              offset=score_at).reshape(side, side)
+    contrast_out = np.frombuffer(buf, dtype=np.float32, count=cshape[0] * cshape[1],
+                                 offset=contrast_at).reshape(cshape)
+    print("ready", flush=True)
+    for line in sys.stdin:
+        try:
+            job = json.loads(line)
+            survey = check.survey(patch, x_um=job["x"], y_um=job["y"], z_um=job["z"],
+                                  g=tuple(np.asarray(v) for v in job["g"]),
+                                  tilt_cpp=job["tilt"], patch=True)
+            if survey.score is not None:
+                score_out[...] = survey.score
+            contrast_out[...] = survey.contrast.numpy()
+            answer = {"site": list(survey.site), "count": survey.count,
+                      "pose": list(survey.pose_um), "reason": survey.reason,
+                      "scored": survey.score is not None}
+        except Exception as exc:      # the parent needs an answer, whatever happened here
+            answer = {"error": f"{type(exc).__name__}: {exc}"}
+        print(json.dumps(answer, allow_nan=True), flush=True)
+    return 0
+
+
