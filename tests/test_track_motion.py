@@ -389,3 +389,54 @@ def test_live_stream_carries_seq_and_frame_drops(canvas):
     assert all(r["dropped"] == 0 for r in received)       # none lost on the socket
     assert all(r["decoded"] for r in received) and received[-1]["mode"] == "track"
     assert summary["frames"] == 5
+
+
+def test_the_code_re_read_in_a_child_process(canvas):
+    """reread_ahead: the frames due for a code re-read are read by a child process while
+    tracking goes on; its answers are compared with the positions tracked for those frames.
+    A tracked position three periods off (forced here) is caught when its answer comes: the
+    frame at hand is measured absolutely, with remeasure "reread"."""
+    import time as _time
+    v = 0.4 * P
+    tracker = Tracker(SMALL, reread_every=3, check_ahead="process", reread_ahead=True)
+    out = []
+    forced = False
+    for k in range(30):
+        x, y = -40 + v * k, 5.0
+        out.append(tracker.update(canvas.frame(X0 + x, Y0 + y, 5.0, seed=k), index=k))
+        if k == 0:
+            assert tracker.start_check_ahead()
+        if tracker.rereads_ahead["agreed"] >= 2 and not forced \
+                and tracker._reread_pending is not None:
+            frame, xt, yt, n = tracker._reread_pending
+            tracker._reread_pending = (frame, xt + 3 * P, yt, n)    # as if it had slipped
+            forced = True
+        _time.sleep(0.05)        # the child's answer arrives within a frame or two
+    tracker.close()
+    assert tracker.rereads_ahead["agreed"] >= 2, tracker.rereads_ahead
+    assert tracker.rereads_ahead["corrected"] == 1 and forced
+    assert [r.remeasure for r in out].count("reread") == 1
+    assert "reread" not in [r.mode for r in out]      # the frames read there stay "track"
+    assert any("code re-read of frame" in r.note and "agreed" in r.note for r in out)
+    for r, k in zip(out, range(30)):
+        assert abs(r.x_um - X0 - (-40 + v * k)) < 0.05
+
+
+def test_a_code_re_read_overtaken_by_an_absolute_measurement_is_dropped(canvas):
+    """An answer that comes after the track was measured absolutely again is stale: counted,
+    not applied."""
+    import time as _time
+    tracker = Tracker(SMALL, reread_every=2, check_ahead="process", reread_ahead=True)
+    tracker.update(canvas.frame(X0, Y0, 5.0, seed=0), index=0)
+    assert tracker.start_check_ahead()
+    k = 1
+    while tracker._reread_pending is None and k < 12:
+        tracker.update(canvas.frame(X0 + 0.3 * k, Y0, 5.0, seed=k), index=k)
+        k += 1
+    assert tracker._reread_pending is not None
+    tracker.reset()                       # the next frame is measured absolutely
+    _time.sleep(0.5)
+    for j in range(k, k + 3):
+        tracker.update(canvas.frame(X0 + 0.3 * j, Y0, 5.0, seed=j), index=j)
+    tracker.close()
+    assert tracker.rereads_ahead["stale"] == 1 and tracker.rereads_ahead["corrected"] == 0

@@ -135,9 +135,12 @@ def bench_track_stress_cmd(frames: int | None, seed: int, as_json: bool) -> None
 @click.option("--unique-frames", type=int, default=400, show_default=True,
               help="Frames simulated beforehand (one period of the motion), delivered "
                    "cyclically.")
-@click.option("--reread-every", type=int, default=0, show_default=True)
+@click.option("--reread-every", type=int, default=25, show_default=True,
+              help="Frames between the tracker's code re-reads (0: none).")
+@click.option("--reread-ahead/--no-reread-ahead", default=True, show_default=True,
+              help="The code re-read in a child process, off the tracking thread.")
 @click.option("--threads", type=int, default=1, show_default=True,
-              help="torch threads (the period check's worker thread takes a second core).")
+              help="torch threads (the period check's survey takes a second core).")
 @click.option("--check-ahead", "check_ahead",
               type=click.Choice(["auto", "process", "thread", "off"]), default="auto",
               show_default=True,
@@ -152,7 +155,7 @@ def bench_track_stress_cmd(frames: int | None, seed: int, as_json: bool) -> None
 @_json_opt
 @_friendly
 def bench_latency_cmd(fps: float, frames: int, queue_size: int, unique_frames: int,
-                      reread_every: int, threads: int, check_ahead: str,
+                      reread_every: int, reread_ahead: bool, threads: int, check_ahead: str,
                       switch_interval_ms: float | None, as_json: bool) -> None:
     """Frame arrival to pose received by a client of the TCP stream (1024 x 1024, paced)."""
     from holopose.track.live import latency_benchmark
@@ -163,6 +166,7 @@ def bench_latency_cmd(fps: float, frames: int, queue_size: int, unique_frames: i
                 else None if switch_interval_ms == 0 else switch_interval_ms / 1e3)
     rec = latency_benchmark(fps=fps, frames=frames, queue_size=queue_size,
                             unique_frames=unique_frames, reread_every=reread_every,
+                            reread_ahead=reread_ahead,
                             check_ahead={"auto": None, "off": False}.get(check_ahead,
                                                                          check_ahead),
                             switch_interval_s=interval,

@@ -67,7 +67,9 @@ def track(source: str, out: str, serve: str | None, reread_every: int, max_frame
             yield first
             yield from frames
 
-        tracker = Tracker(setup, reread_every=reread_every, z_prior_um=z_prior_um)
+        # A live source must not wait for a code re-read: it runs beside the tracker.
+        tracker = Tracker(setup, reread_every=reread_every, z_prior_um=z_prior_um,
+                          reread_ahead=live)
         publishers = []
         if serve:
             publishers.append(_publisher(serve, wait_clients, as_json))

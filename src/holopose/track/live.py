@@ -229,6 +229,7 @@ def _run_live(queue: FrameQueue, tracker: Tracker, publishers: Sequence[Any],
     return {"frames": seq, "queue": queue.stats(), "counts": dict(tracker.counts),
             "remeasures": {k: v for k, v in tracker.remeasures.items() if v},
             "slips_caught": tracker.slips_caught, "checks_ahead": dict(tracker.checks_ahead),
+            "rereads_ahead": dict(tracker.rereads_ahead),
             "tracker_ms": {"p50": float(np.percentile(t, 50)), "p99": float(np.percentile(t, 99)),
                            "max": float(t.max())},
             "first_track_frame": first_track,
@@ -267,7 +268,8 @@ with open(out, "w") as fh:
 
 def latency_benchmark(*, fps: float = 100.0, frames: int = 1000, queue_size: int = 2,
                       unique_frames: int = 400, setup: SetUp | None = None, seed: int = 0,
-                      reread_every: int = 0, period_check: bool = True,
+                      reread_every: int = 25, period_check: bool = True,
+                      reread_ahead: bool = True,
                       amplitude_um: float = 200.0, rest_s: float = 1.0,
                       check_ahead: bool | str | None = None,
                       switch_interval_s: float | None = SWITCH_INTERVAL_S,
@@ -286,8 +288,10 @@ def latency_benchmark(*, fps: float = 100.0, frames: int = 1000, queue_size: int
 
     Args:
         reread_every: the tracker's periodic code re-read (0: none; each costs a full decode,
-            tens of ms, which a live loop would do off the tracking thread; the per-frame
-            period check guards against slips meanwhile).
+            tens of ms).
+        reread_ahead: the re-read in a child process, off the tracking thread (the
+            tracker's ``reread_ahead``; False: on the tracking thread, which then misses
+            frames at each re-read).
         check_ahead: the tracker's :class:`~holopose.track.Tracker` ``check_ahead``.
         switch_interval_s: :func:`run_live`'s (None: the interpreter's own, 5 ms by default).
 
@@ -327,7 +331,7 @@ def latency_benchmark(*, fps: float = 100.0, frames: int = 1000, queue_size: int
         print(f"simulated {len(imgs)} frames of {s.shape[0]} x {s.shape[1]} px in {sim_s:.0f} s",
               file=sys.stderr, flush=True)
     tracker = Tracker(s, reread_every=reread_every, period_check=period_check,
-                      check_ahead=check_ahead)
+                      check_ahead=check_ahead, reread_ahead=reread_ahead)
     for k in range(4):     # warm the meters (their grids, every path)
         tracker.update(imgs[n_rest + k], index=k)
     tracker.start_check_ahead()    # its child process ready before the first paced frame
@@ -385,7 +389,8 @@ def latency_benchmark(*, fps: float = 100.0, frames: int = 1000, queue_size: int
         "records_lost": int((np.diff(seqs) - 1).clip(min=0).sum()) if len(seqs) else 0,
         "first_track_frame": first, "counts": summary["counts"],
         "remeasures": summary["remeasures"], "slips_caught": summary["slips_caught"],
-        "checks_ahead": summary["checks_ahead"],
+        "checks_ahead": summary["checks_ahead"], "rereads_ahead": summary["rereads_ahead"],
+        "reread_ahead": tracker.reread_ahead,
         "tracker_ms": summary["tracker_ms"],
         "source_late_ms": {"p99": float(np.percentile(late, 99)), "max": float(late.max())},
         "wall_s": wall, "simulate_s": sim_s, "torch_threads": torch.get_num_threads(),

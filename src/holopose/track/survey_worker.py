@@ -30,6 +30,7 @@ import select
 import subprocess
 import sys
 import tempfile
+import time
 import weakref
 from typing import Any
 
@@ -39,7 +40,7 @@ import torch
 from holopose.optics.setup import SetUp
 from holopose.track.periodcheck import PeriodCheck, PeriodSurvey
 
-__all__ = ["SurveyWorker"]
+__all__ = ["RereadWorker", "SurveyWorker"]
 
 #: Longest wait for a survey's answer, s: far beyond the 4 ms one takes, short of a stalled
 #: control loop. A worker that misses it is closed and the tracker surveys on its own thread.
@@ -62,26 +63,14 @@ def _layout(check: PeriodCheck) -> tuple[tuple[int, int], int, tuple[int, int], 
     return (n, n), score_at, cshape, contrast_at, size
 
 
-class SurveyWorker:
-    """A child process that runs :meth:`PeriodCheck.survey` on frames of one shape.
+class _ChildWorker:
+    """A child interpreter that serves one kind of job, fed through a memory map of
+    ``size`` bytes and JSON lines (the base of :class:`SurveyWorker` and
+    :class:`RereadWorker`)."""
 
-    Args:
-        setup: the set-up (the child rebuilds it from :meth:`SetUp.to_dict`).
-        shape: (H, W) of the frames.
-
-    Use :meth:`submit` with a frame and a pose, then :meth:`result` for its
-    :class:`PeriodSurvey`; one survey at a time. :attr:`ready` says whether the child has
-    started; :attr:`failed` holds why it stopped, if it did (the worker is then closed).
-    """
-
-    def __init__(self, setup: SetUp, shape: tuple[int, int]):
-        if not isinstance(setup, SetUp):
-            raise TypeError(f"setup must be a holopose.SetUp, got {type(setup).__name__}")
-        self.check = PeriodCheck(setup, tuple(shape))
-        self._patch_shape, self._score_at, self._cshape, self._contrast_at, size = \
-            _layout(self.check)
+    def __init__(self, spec: dict[str, Any], size: int):
         folder = "/dev/shm" if os.path.isdir("/dev/shm") else None
-        fd, path = tempfile.mkstemp(prefix="holopose-survey-", dir=folder)
+        fd, path = tempfile.mkstemp(prefix="holopose-worker-", dir=folder)
         try:
             os.ftruncate(fd, size)
             self._map = mmap.mmap(fd, size)
@@ -94,19 +83,17 @@ class SurveyWorker:
              "sys.exit(main())", path],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env, text=True, bufsize=1)
         assert self._proc.stdin is not None and self._proc.stdout is not None
-        self._proc.stdin.write(json.dumps({"setup": setup.to_dict(),
-                                           "shape": list(self.check.shape)}) + "\n")
+        self._proc.stdin.write(json.dumps(spec) + "\n")
         self._proc.stdin.flush()
         self.ready = False
         self.failed = ""
         self._pending = False
         self._finalizer = weakref.finalize(self, _shut, self._proc, path)
-        r0, c0 = self.check.r0, self.check.c0
-        self._rows = slice(r0, r0 + self._patch_shape[0])
-        self._cols = slice(c0, c0 + self._patch_shape[1])
-        self._patch = np.frombuffer(self._map, dtype=np.float32,
-                                    count=self._patch_shape[0] * self._patch_shape[1]
-                                    ).reshape(self._patch_shape)
+
+    @property
+    def busy(self) -> bool:
+        """A job was submitted and its answer not read yet."""
+        return self._pending
 
     # ------------------------------------------------------------------ protocol
     def _line(self, timeout_s: float) -> str | None:
@@ -118,7 +105,7 @@ class SurveyWorker:
             return None
         line = out.readline()
         if not line:
-            raise RuntimeError(f"the survey worker ended (exit code {self._proc.poll()})")
+            raise RuntimeError(f"the worker process ended (exit code {self._proc.poll()})")
         return line
 
     def _fail(self, why: str) -> None:
@@ -137,7 +124,7 @@ class SurveyWorker:
         if line is None:
             return False
         if line.strip() != "ready":
-            self._fail(f"the survey worker said {line.strip()!r} instead of 'ready'")
+            self._fail(f"the worker process said {line.strip()!r} instead of 'ready'")
             return False
         self.ready = True
         if self._path is not None:       # both ends hold the map now: nothing to leave behind
@@ -152,6 +139,80 @@ class SurveyWorker:
         """Wait for the child to start; False if it did not (``failed`` says why)."""
         return self.poll_ready(timeout_s)
 
+    def _send(self, job: dict[str, Any]) -> None:
+        if not self.ready:
+            raise RuntimeError("the worker process has not started (see poll_ready)")
+        try:
+            assert self._proc.stdin is not None
+            self._proc.stdin.write(json.dumps(job) + "\n")
+            self._proc.stdin.flush()
+        except (OSError, ValueError) as exc:
+            self._fail(f"the worker process stopped taking work ({exc})")
+            raise RuntimeError(self.failed) from exc
+        self._pending = True
+
+    def _answer(self, timeout_s: float) -> dict[str, Any] | None:
+        """The pending job's answer within ``timeout_s`` (None: not yet, when ``timeout_s``
+        is 0); RuntimeError when the child failed or ended (the worker is then closed)."""
+        if not self._pending:
+            raise RuntimeError("no job submitted")
+        try:
+            line = self._line(timeout_s)
+        except (RuntimeError, OSError, ValueError) as exc:
+            self._fail(str(exc))
+            raise RuntimeError(self.failed) from exc
+        if line is None:
+            if timeout_s <= 0:
+                return None
+            self._fail(f"the worker process did not answer within {timeout_s:g} s")
+            raise RuntimeError(self.failed)
+        self._pending = False
+        msg = json.loads(line)
+        if "error" in msg:
+            self._fail(f"the worker process failed: {msg['error']}")
+            raise RuntimeError(self.failed)
+        return msg
+
+    def close(self) -> None:
+        """End the child and free the map (idempotent)."""
+        self._pending = False
+        self.ready = False
+        self._finalizer()
+
+    def __enter__(self) -> "_ChildWorker":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+
+class SurveyWorker(_ChildWorker):
+    """A child process that runs :meth:`PeriodCheck.survey` on frames of one shape.
+
+    Args:
+        setup: the set-up (the child rebuilds it from :meth:`SetUp.to_dict`).
+        shape: (H, W) of the frames.
+
+    Use :meth:`submit` with a frame and a pose, then :meth:`result` for its
+    :class:`PeriodSurvey`; one survey at a time. :attr:`ready` says whether the child has
+    started; :attr:`failed` holds why it stopped, if it did (the worker is then closed).
+    """
+
+    def __init__(self, setup: SetUp, shape: tuple[int, int]):
+        if not isinstance(setup, SetUp):
+            raise TypeError(f"setup must be a holopose.SetUp, got {type(setup).__name__}")
+        self.check = PeriodCheck(setup, tuple(shape))
+        self._patch_shape, self._score_at, self._cshape, self._contrast_at, size = \
+            _layout(self.check)
+        super().__init__({"role": "survey", "setup": setup.to_dict(),
+                          "shape": list(self.check.shape)}, size)
+        r0, c0 = self.check.r0, self.check.c0
+        self._rows = slice(r0, r0 + self._patch_shape[0])
+        self._cols = slice(c0, c0 + self._patch_shape[1])
+        self._patch = np.frombuffer(self._map, dtype=np.float32,
+                                    count=self._patch_shape[0] * self._patch_shape[1]
+                                    ).reshape(self._patch_shape)
+
     def submit(self, img: torch.Tensor, *, x_um: float, y_um: float, z_um: float,
                g: tuple[Any, Any], tilt_cpp: Any) -> None:
         """Start the survey of ``img`` (the frame, float32 (H, W), checked) at a pose; the
@@ -161,17 +222,9 @@ class SurveyWorker:
         if self._pending:
             raise RuntimeError("one survey at a time: read the last one's result first")
         self._patch[...] = img[self._rows, self._cols].numpy()
-        job = {"x": float(x_um), "y": float(y_um), "z": float(z_um),
-               "g": [[float(c) for c in v] for v in g],
-               "tilt": [float(t) for t in tilt_cpp]}
-        try:
-            assert self._proc.stdin is not None
-            self._proc.stdin.write(json.dumps(job) + "\n")
-            self._proc.stdin.flush()
-        except (OSError, ValueError) as exc:
-            self._fail(f"the survey worker stopped taking work ({exc})")
-            raise RuntimeError(self.failed) from exc
-        self._pending = True
+        self._send({"x": float(x_um), "y": float(y_um), "z": float(z_um),
+                    "g": [[float(c) for c in v] for v in g],
+                    "tilt": [float(t) for t in tilt_cpp]})
 
     def result(self, timeout_s: float = ANSWER_TIMEOUT_S) -> PeriodSurvey:
         """The survey started by the last :meth:`submit`.
@@ -182,19 +235,8 @@ class SurveyWorker:
         """
         if not self._pending:
             raise RuntimeError("no survey submitted")
-        self._pending = False
-        try:
-            line = self._line(timeout_s)
-        except (RuntimeError, OSError, ValueError) as exc:
-            self._fail(str(exc))
-            raise RuntimeError(self.failed) from exc
-        if line is None:
-            self._fail(f"the survey worker did not answer within {timeout_s:g} s")
-            raise RuntimeError(self.failed)
-        msg = json.loads(line)
-        if "error" in msg:
-            self._fail(f"the survey worker failed: {msg['error']}")
-            raise RuntimeError(self.failed)
+        msg = self._answer(max(timeout_s, 1e-3))
+        assert msg is not None
         side = 2 * self.check.reach + 1
         score = None
         if msg["scored"]:
@@ -206,17 +248,47 @@ class SurveyWorker:
         return PeriodSurvey(tuple(msg["site"]), score, int(msg["count"]),
                             tuple(msg["pose"]), contrast, msg["reason"])
 
-    def close(self) -> None:
-        """End the child and free the map (idempotent)."""
-        self._pending = False
-        self.ready = False
-        self._finalizer()
 
-    def __enter__(self) -> "SurveyWorker":
-        return self
+class RereadWorker(_ChildWorker):
+    """A child process that reads a tracked frame's code in full (an absolute measurement,
+    :meth:`holopose.pose.spectral.AbsoluteMeter.measure`, tens of ms) while the tracker goes
+    on: the periodic re-read of a :class:`holopose.track.Tracker` with ``reread_ahead``. It
+    runs at a lower priority (``nice`` 10) than the tracker and its survey.
 
-    def __exit__(self, *exc: Any) -> None:
-        self.close()
+    Args:
+        setup: the set-up.
+        shape: (H, W) of the frames.
+        crop: the :class:`AbsoluteMeter`'s reduced reconstruction (the tracker's ``crop``).
+
+    :meth:`submit` a frame with its tracked lattice and Z; :meth:`poll` gives the answer once
+    there (a dict: ``index``, ``decoded``, ``x_um``, ``y_um``, ``reason``, ``seconds``).
+    """
+
+    def __init__(self, setup: SetUp, shape: tuple[int, int], crop: Any = "auto"):
+        if not isinstance(setup, SetUp):
+            raise TypeError(f"setup must be a holopose.SetUp, got {type(setup).__name__}")
+        h, w = (int(n) for n in shape)
+        self.shape = (h, w)
+        super().__init__({"role": "reread", "setup": setup.to_dict(), "shape": [h, w],
+                          "crop": list(crop) if isinstance(crop, tuple) else crop}, 4 * h * w)
+        self._frame = np.frombuffer(self._map, dtype=np.float32, count=h * w).reshape(h, w)
+
+    def submit(self, img: torch.Tensor, *, lattice: tuple[Any, Any, Any], z_um: float,
+               index: int) -> None:
+        """Start reading the code of ``img`` (float32 (H, W), checked), tracked with this
+        lattice (g1, g2, tilt, cycles/px) and Z (um); ``index`` comes back with the answer."""
+        if self._pending:
+            raise RuntimeError("one re-read at a time: poll for the last one first")
+        self._frame[...] = img.numpy()
+        self._send({"lattice": [[float(c) for c in np.ravel(v)] for v in lattice],
+                    "z": float(z_um), "index": int(index)})
+
+    def poll(self) -> dict[str, Any] | None:
+        """The answer of the last :meth:`submit` if it has come (else None); RuntimeError if
+        the child failed (the worker is then closed)."""
+        if not self._pending:
+            return None
+        return self._answer(0.0)
 
 
 def _shut(proc: subprocess.Popen, path: str | None) -> None:
@@ -239,17 +311,24 @@ def _shut(proc: subprocess.Popen, path: str | None) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """The child (``python -c "...main()" MAP``): a JSON line with the set-up and shape on
-    stdin first, then one JSON line per survey; an answer line for each on stdout."""
+    """The child (``python -c "...main()" MAP``): a JSON line with its role, set-up and shape
+    on stdin first, then one JSON line per job; an answer line for each on stdout."""
     args = sys.argv[1:] if argv is None else argv
     torch.set_num_threads(1)
     first = sys.stdin.readline()
     if not first:
         return 0
     spec = json.loads(first)
-    check = PeriodCheck(SetUp.from_dict(spec["setup"]), tuple(spec["shape"]))
+    setup, shape = SetUp.from_dict(spec["setup"]), tuple(spec["shape"])
+    if spec.get("role", "survey") == "reread":
+        return _serve_rereads(args[0], setup, shape, spec.get("crop", "auto"))
+    return _serve_surveys(args[0], setup, shape)
+
+
+def _serve_surveys(path: str, setup: SetUp, shape: tuple[int, int]) -> int:
+    check = PeriodCheck(setup, shape)
     patch_shape, score_at, cshape, contrast_at, size = _layout(check)
-    with open(args[0], "r+b") as fh:
+    with open(path, "r+b") as fh:
         buf = mmap.mmap(fh.fileno(), size)
     patch = torch.from_numpy(np.frombuffer(buf, dtype=np.float32,
                                            count=patch_shape[0] * patch_shape[1]
@@ -278,3 +357,30 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def _serve_rereads(path: str, setup: SetUp, shape: tuple[int, int], crop: Any) -> int:
+    from holopose.pose.spectral import AbsoluteMeter
+    try:
+        os.nice(10)       # behind the tracker and its survey, which a frame waits for
+    except OSError:
+        pass
+    meter = AbsoluteMeter(setup, shape, crop=tuple(crop) if isinstance(crop, list) else crop)
+    h, w = shape
+    with open(path, "r+b") as fh:
+        buf = mmap.mmap(fh.fileno(), 4 * h * w)
+    frame = torch.from_numpy(np.frombuffer(buf, dtype=np.float32, count=h * w).reshape(h, w))
+    print("ready", flush=True)
+    for line in sys.stdin:
+        try:
+            job = json.loads(line)
+            t0 = time.perf_counter()
+            g1, g2, tilt = (np.asarray(v, dtype=np.float64) for v in job["lattice"])
+            lm = meter.lobes._measure(frame, t0, (g1, g2, tilt), job["z"], None, None,
+                                      code_phases=True)
+            res = meter._measure(frame, t0, None, lm)   # as the tracker's own re-read
+            answer = {"index": job["index"], "decoded": bool(res.decoded),
+                      "x_um": float(res.x_um), "y_um": float(res.y_um),
+                      "reason": str(res.reason), "seconds": time.perf_counter() - t0}
+        except Exception as exc:
+            answer = {"error": f"{type(exc).__name__}: {exc}"}
+        print(json.dumps(answer, allow_nan=True), flush=True)
+    return 0

@@ -43,7 +43,7 @@ from holopose.track.motion import MotionModel
 from holopose.track.periodcheck import (CONTRAST_Z_TOLERANCE_UM, SURVEY_TOLERANCE_PERIODS,
                                         PeriodCheck)
 from holopose.track.records import POSE_COLUMNS, REMEASURE_REASONS
-from holopose.track.survey_worker import START_TIMEOUT_S, SurveyWorker
+from holopose.track.survey_worker import START_TIMEOUT_S, RereadWorker, SurveyWorker
 
 __all__ = ["Tracker", "TrackedPose"]
 
@@ -184,6 +184,17 @@ class Tracker:
             lobes' matrix product for the cores (``torch.set_num_threads(1)`` on 2 cores).
             :meth:`close` ends the child (so does the tracker's garbage collection, and the
             end of this process).
+        reread_ahead: the periodic code re-read (``reread_every``) in a child process too
+            (:class:`holopose.track.survey_worker.RereadWorker`, at a lower priority), so
+            that a live loop never waits the tens of ms a full code reading takes: the frame
+            due for it is handed over and tracking goes on; when the answer comes (a few
+            frames later) the code's position of that frame is compared with the one tracked
+            for it, and a disagreement re-measures the frame at hand absolutely
+            (``remeasure = "reread"``). Frames re-read this way keep the mode "track" (their
+            note says so); ``rereads_ahead`` counts the answers. Needs ``check_ahead`` in a
+            process (else ignored); until the child is ready the re-read waits. Off by
+            default: the answers' timing depends on the machine, so a file tracked twice
+            could differ in its notes; ``holopose track`` turns it on for live sources.
 
     ``counts`` holds the number of frames of each mode, ``remeasures`` the full measurements by
     reason (:data:`holopose.track.records.REMEASURE_REASONS`), ``slips_caught`` the tracked
@@ -196,7 +207,8 @@ class Tracker:
                  reread_every: int = 25, z_prior_um: float | None = None,
                  crop: int | tuple[int, int] | str = "auto",
                  motion: MotionModel | None = None, gate_periods: float = GATE_PERIODS,
-                 period_check: bool = True, check_ahead: bool | str | None = None):
+                 period_check: bool = True, check_ahead: bool | str | None = None,
+                 reread_ahead: bool = False):
         if not isinstance(setup, SetUp):
             raise TypeError(f"setup must be a holopose.SetUp, got {type(setup).__name__}")
         if not isinstance(reread_every, int) or reread_every < 0:
@@ -228,6 +240,10 @@ class Tracker:
         self.check_ahead_in = check_ahead if check_ahead else ""
         self._pool: ThreadPoolExecutor | None = None
         self._worker: SurveyWorker | None = None
+        self.reread_ahead = bool(reread_ahead) and self.check_ahead_in == "process"
+        self._rereader: RereadWorker | None = None
+        self._reread_pending: tuple[int, float, float, int] | None = None
+        self._absolutes = 0
         self.shape: tuple[int, int] | None = tuple(shape) if shape is not None else None
         self.meter: AbsoluteMeter | None = None
         self.period_check: PeriodCheck | None = None
@@ -247,6 +263,10 @@ class Tracker:
         #: period checks decided from the survey made ahead, and those made again after the
         #: lobes (the measured pose too far from the prediction)
         self.checks_ahead = {"decided": 0, "redone": 0, "in_process": 0}
+        #: answers of the code re-reads made in a child process (``reread_ahead``): agreed
+        #: with the tracked position, corrected it (the frame at hand re-measured), failed
+        #: to read, or stale (an absolute measurement came first)
+        self.rereads_ahead = {"agreed": 0, "corrected": 0, "failed": 0, "stale": 0}
         self._seq = 0
 
     def start_check_ahead(self, wait_s: float = START_TIMEOUT_S) -> bool:
@@ -259,14 +279,22 @@ class Tracker:
             return False
         self._meter(self.shape)
         worker = self._survey_worker()
-        return worker is not None and worker.wait_ready(wait_s)
+        rereader = self._reread_worker()
+        ok = worker is not None and worker.wait_ready(wait_s)
+        if rereader is not None:
+            ok = rereader.wait_ready(wait_s) and ok
+        return ok
 
     def close(self) -> None:
-        """End the check-ahead worker (child process or thread); the tracker stays usable
-        (a later tracked frame starts a new one)."""
+        """End the check-ahead workers (child processes or thread); the tracker stays usable
+        (a later tracked frame starts new ones)."""
         if self._worker is not None:
             self._worker.close()
             self._worker = None
+        if self._rereader is not None:
+            self._rereader.close()
+            self._rereader = None
+            self._reread_pending = None
         if self._pool is not None:
             self._pool.shutdown(wait=True)
             self._pool = None
@@ -285,6 +313,24 @@ class Tracker:
             except OSError as exc:
                 self._worker_failed(f"could not start ({exc})")
         return self._worker
+
+    def _reread_worker(self, start: bool = True) -> "RereadWorker | None":
+        if self._rereader is None and self.reread_ahead and start:
+            assert self.shape is not None
+            try:
+                self._rereader = RereadWorker(self.setup, self.shape, crop=self.crop)
+            except OSError as exc:
+                self._rereader_failed(f"could not start ({exc})")
+        return self._rereader
+
+    def _rereader_failed(self, why: str) -> None:
+        warnings.warn(f"the code re-read process {why}: re-reading on the tracking thread "
+                      f"from now on", RuntimeWarning, stacklevel=3)
+        if self._rereader is not None:
+            self._rereader.close()
+        self._rereader = None
+        self._reread_pending = None
+        self.reread_ahead = False
 
     def _worker_failed(self, why: str) -> None:
         warnings.warn(f"the period check's survey process {why}: surveying on a thread "
@@ -377,6 +423,26 @@ class Tracker:
         self.motion.update(state.frame, meas, sigmas)
         self._last = state
 
+    def _reread_answer(self) -> dict[str, Any] | None:
+        """The code re-read's answer, if one has come for the current track (a stale one,
+        from before an absolute measurement, is counted and dropped)."""
+        rereader = self._rereader
+        if rereader is None or self._reread_pending is None:
+            return None
+        try:
+            msg = rereader.poll()
+        except RuntimeError:
+            self._rereader_failed(rereader.failed)
+            return None
+        if msg is None:
+            return None
+        frame, x, y, absolutes = self._reread_pending
+        self._reread_pending = None
+        if absolutes != self._absolutes or msg["index"] != frame:
+            self.rereads_ahead["stale"] += 1
+            return None
+        return {**msg, "frame": frame, "x_tracked": x, "y_tracked": y}
+
     def _accept_absolute(self, frame: int, res: AbsoluteResult, restart: bool) -> _State:
         gx, gy, tilt = res.axes
         state = _State(frame, res.x_um, res.y_um, res.z_um, res.alpha_rad, gx, gy, tilt)
@@ -385,6 +451,7 @@ class Tracker:
         lm = res.lobes
         self._accept(state, (sxy, sxy, lm.sigma_z_fit_um, 1e-4), restart)
         self._since_read = 0
+        self._absolutes += 1       # a code re-read handed over before this one is stale
         # 0 or pi (dark dots): snapped, so that the phase noise of one frame is not carried.
         self._offsets = tuple(math.pi * round(o / math.pi) for o in res.phase_offsets)
         self._code_offsets = (math.nan, math.nan)   # set by the next tracked frame's lobes
@@ -444,7 +511,9 @@ class Tracker:
         if self.period_check is not None and self.check_ahead:
             survey_at = dict(x_um=px, y_um=py, z_um=pz, g=(gx_p, gy_p), tilt_cpp=last.tilt)
             # A stream, not a handful of frames, is worth a child process.
-            worker = self._survey_worker(start=self.counts["track"] >= PROCESS_AFTER_TRACKED)
+            start = self.counts["track"] >= PROCESS_AFTER_TRACKED
+            worker = self._survey_worker(start=start)
+            self._reread_worker(start=start)
             if worker is not None and worker.poll_ready():
                 try:
                     worker.submit(img, **survey_at)
@@ -458,8 +527,10 @@ class Tracker:
                     self._pool = ThreadPoolExecutor(1,
                                                     thread_name_prefix="holopose-period-check")
                 ahead = self._pool.submit(self.period_check.survey, img, **survey_at)
-        # A frame due for its code re-read keeps every code lobe for it (a full product).
-        reread_due = bool(self.reread_every) and self._since_read + 1 >= self.reread_every
+        # A frame due for its code re-read here keeps every code lobe for it (a full
+        # product); one re-read in a child process is measured there.
+        reread_due = (bool(self.reread_every) and not self.reread_ahead
+                      and self._since_read + 1 >= self.reread_every)
         lm = meter.lobes._measure(img, time.perf_counter(), (gx_p, gy_p, last.tilt), pz,
                                   None, None, code_phases=True, lean=not reread_due)
         # Waited for on every path: the next frame's survey must not queue behind it.
@@ -534,7 +605,40 @@ class Tracker:
         sigma_xy = p * max(lm.sigma_theta) / two_pi
         self._since_read += 1
         mode, note, remeasure = "track", "", ""
-        if self.reread_every and self._since_read >= self.reread_every:
+        if self.reread_ahead:
+            answer = self._reread_answer()
+            if answer is not None:
+                k, xk, yk = answer["frame"], answer["x_tracked"], answer["y_tracked"]
+                if not answer["decoded"]:
+                    self.rereads_ahead["failed"] += 1
+                    self._since_read = max(self._since_read, self.reread_every - 5)
+                    note = f"code re-read of frame {k} failed: {answer['reason']}"
+                else:
+                    dx, dy = answer["x_um"] - xk, answer["y_um"] - yk
+                    if max(abs(dx), abs(dy)) > p / 4:
+                        self.rereads_ahead["corrected"] += 1
+                        self.rereads_corrected += 1
+                        return self._acquire(
+                            img, index, t_s, t0, pz, remeasure="reread",
+                            note=f"code re-read of frame {k} put it ({dx:+.3f}, {dy:+.3f}) "
+                                 f"um from its tracked position", innovation=innovation)
+                    self.rereads_ahead["agreed"] += 1
+                    note = f"code re-read of frame {k} agreed ({dx:+.3f}, {dy:+.3f} um)"
+            if self.reread_every and self._since_read >= self.reread_every:
+                rereader = self._reread_worker()
+                if rereader is not None and rereader.poll_ready() and not rereader.busy:
+                    try:
+                        rereader.submit(img, lattice=(g1, g2, np.asarray(lm.tilt_cpp)),
+                                        z_um=lm.z_um, index=index)
+                        self._reread_pending = (index, x, y, self._absolutes)
+                        self._since_read = 0
+                    except RuntimeError:
+                        self._rereader_failed(rereader.failed)
+                elif rereader is not None and rereader.failed:
+                    self._rereader_failed(rereader.failed)
+                # else: the child is starting or busy: the re-read waits a frame
+        if not self.reread_ahead and self.reread_every \
+                and self._since_read >= self.reread_every:
             res = meter.measure(img, lobes=lm)
             if res.decoded:
                 dx, dy = res.x_um - x, res.y_um - y
