@@ -253,7 +253,7 @@ class RereadWorker(_ChildWorker):
     """A child process that reads a tracked frame's code in full (an absolute measurement,
     :meth:`holopose.pose.spectral.AbsoluteMeter.measure`, tens of ms) while the tracker goes
     on: the periodic re-read of a :class:`holopose.track.Tracker` with ``reread_ahead``. It
-    runs at a lower priority (``nice`` 10) than the tracker and its survey.
+    runs only in the cores' idle time (``SCHED_IDLE``), behind the tracker and its survey.
 
     Args:
         setup: the set-up.
@@ -359,10 +359,16 @@ def _serve_surveys(path: str, setup: SetUp, shape: tuple[int, int]) -> int:
 
 def _serve_rereads(path: str, setup: SetUp, shape: tuple[int, int], crop: Any) -> int:
     from holopose.pose.spectral import AbsoluteMeter
+    # Behind the tracker and its survey, which every frame waits for: only the cores' idle
+    # time (SCHED_IDLE; nice 10 where that policy is missing). At nice 10 its time slices
+    # still came between a frame and its pose on 2 cores.
     try:
-        os.nice(10)       # behind the tracker and its survey, which a frame waits for
-    except OSError:
-        pass
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+    except (AttributeError, OSError):
+        try:
+            os.nice(10)
+        except OSError:
+            pass
     meter = AbsoluteMeter(setup, shape, crop=tuple(crop) if isinstance(crop, list) else crop)
     h, w = shape
     with open(path, "r+b") as fh:
