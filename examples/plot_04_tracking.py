@@ -2,9 +2,9 @@
 # Tracking a stream, and reading the pose file back
 
 A simulated live source renders the pattern along a 3-D Lissajous path (the demo's, paper
-Fig. 5); the `Tracker` measures the first frames absolutely and then follows the pose from
-the lattice lobes alone (about 3 FFTs a frame). `run_tracking` writes one record a frame to a
-pose file, flushed as it goes. The file is then read back three ways.
+Fig. 5); the `Tracker` measures the first frame absolutely and then follows the pose from
+the lattice lobes alone, around what its motion model predicts. `run_tracking` writes one
+record a frame to a pose file, flushed as it goes. The file is then read back three ways.
 """
 import csv
 import tempfile
@@ -17,16 +17,15 @@ import holopose as hp
 from holopose.track import CsvSink, Tracker, open_source, read_poses, run_tracking
 
 setup = hp.SetUp.default()
-# The demo's 200-frame path, of which the first 40 frames are tracked: the path's pace (its
-# step per frame) is the demo's. A path squeezed into fewer frames moves further each frame,
-# and the tracker, which trusts its prediction only below 0.4 periods a frame, would measure
-# every frame from scratch.
-source = open_source("sim:lissajous?frames=200&seed=0")
+# The demo's path squeezed into 60 frames: up to 6.3 um (0.7 periods) a frame, changing
+# direction as it goes. What the tracker gates on is the change of speed (the innovation:
+# measured minus predicted), not the speed; a frame it doubts is measured absolutely and its
+# record's `remeasure` says why. The `with` block ends the tracker's helper processes.
+source = open_source("sim:lissajous?frames=60&seed=0")
 out = Path(tempfile.mkdtemp()) / "poses.csv"
-with CsvSink(out) as sink:
-    summary = run_tracking(source, Tracker(setup, reread_every=25), sinks=[sink],
-                           max_frames=40, progress=False)
-print({k: summary[k] for k in ("frames", "counts", "time_ms_median_all")})
+with CsvSink(out) as sink, Tracker(setup, reread_every=25) as tracker:
+    summary = run_tracking(source, tracker, sinks=[sink], progress=False)
+print({k: summary[k] for k in ("frames", "counts", "remeasures", "time_ms_median_all")})
 
 # %%
 # Read back with holopose (a dict of NumPy columns) and compare with the truth.
