@@ -440,3 +440,22 @@ def test_a_code_re_read_overtaken_by_an_absolute_measurement_is_dropped(canvas):
         tracker.update(canvas.frame(X0 + 0.3 * j, Y0, 5.0, seed=j), index=j)
     tracker.close()
     assert tracker.rereads_ahead["stale"] == 1 and tracker.rereads_ahead["corrected"] == 0
+
+
+def test_a_code_re_read_that_never_answers_goes_back_to_the_tracking_thread(canvas):
+    """The re-read child runs in idle time only; one that has not answered for
+    REREAD_AHEAD_LATE_FRAMES frames (a machine without idle time) is given up, with a warning,
+    and the re-reads are made on the tracking thread again (mode "reread")."""
+    from holopose.track.tracker import REREAD_AHEAD_LATE_FRAMES
+    tracker = Tracker(SMALL, reread_every=2, check_ahead="process", reread_ahead=True)
+    tracker.update(canvas.frame(X0, Y0, 5.0, seed=0), index=0)
+    assert tracker.start_check_ahead()
+    late = 10 + REREAD_AHEAD_LATE_FRAMES
+    tracker._reread_pending = (-late, X0, Y0, tracker._absolutes)     # as if never answered
+    out = []
+    with pytest.warns(RuntimeWarning, match="has not answered"):
+        for k in range(1, 8):
+            out.append(tracker.update(canvas.frame(X0 + 0.3 * k, Y0, 5.0, seed=k), index=k))
+    tracker.close()
+    assert not tracker.reread_ahead and tracker._rereader is None
+    assert "reread" in [r.mode for r in out]

@@ -78,10 +78,15 @@ class _ChildWorker:
             os.close(fd)
         self._path: str | None = path
         env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
-        self._proc = subprocess.Popen(
-            [sys.executable, "-c", "import sys; from holopose.track.survey_worker import main; "
-             "sys.exit(main())", path],
-            stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env, text=True, bufsize=1)
+        try:
+            self._proc = subprocess.Popen(
+                [sys.executable, "-c", "import sys; from holopose.track.survey_worker import "
+                 "main; sys.exit(main())", path],
+                stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env, text=True, bufsize=1)
+        except OSError:
+            self._map.close()
+            os.unlink(path)
+            raise
         assert self._proc.stdin is not None and self._proc.stdout is not None
         self._proc.stdin.write(json.dumps(spec) + "\n")
         self._proc.stdin.flush()

@@ -60,6 +60,10 @@ RESTART_PERIODS = 0.25
 #: second or two to start, on the thread path meanwhile); :meth:`Tracker.start_check_ahead`
 #: starts it at once.
 PROCESS_AFTER_TRACKED = 10
+#: Frames a code re-read handed to its child process may wait for an answer (at least; four
+#: re-read intervals if longer) before the tracker re-reads on its own thread again: the child
+#: runs in the cores' idle time, which a fully loaded machine does not have.
+REREAD_AHEAD_LATE_FRAMES = 100
 #: Largest Z innovation accepted without a full measurement, um.
 MAX_Z_STEP_UM = 10.0
 #: Largest change of a lattice vector from its prediction in one frame, cycles/px (the lobes'
@@ -192,7 +196,9 @@ class Tracker:
             for it, and a disagreement re-measures the frame at hand absolutely
             (``remeasure = "reread"``). Frames re-read this way keep the mode "track" (their
             note says so); ``rereads_ahead`` counts the answers. Needs ``check_ahead`` in a
-            process (else ignored); until the child is ready the re-read waits. Off by
+            process (else ignored); until the child is ready the re-read waits; a child that
+            has not answered within :data:`REREAD_AHEAD_LATE_FRAMES` frames (it runs in the
+            cores' idle time) hands the re-read back to the tracking thread. Off by
             default: the answers' timing depends on the machine, so a file tracked twice
             could differ in its notes; ``holopose track`` turns it on for live sources.
 
@@ -605,6 +611,11 @@ class Tracker:
         sigma_xy = p * max(lm.sigma_theta) / two_pi
         self._since_read += 1
         mode, note, remeasure = "track", "", ""
+        if self.reread_ahead and self._reread_pending is not None \
+                and index - self._reread_pending[0] > max(4 * self.reread_every,
+                                                          REREAD_AHEAD_LATE_FRAMES):
+            self._rereader_failed(f"has not answered in {index - self._reread_pending[0]} "
+                                  f"frames (no idle core time for it)")
         if self.reread_ahead:
             answer = self._reread_answer()
             if answer is not None:
