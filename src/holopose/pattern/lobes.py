@@ -212,9 +212,9 @@ class LobeMeter:
         self.m2_noise = (float((w2x * self.u ** 2).sum() / w2x.sum()),
                          float((w2y * self.v ** 2).sum() / w2y.sum()))
         self.u32, self.v32 = self.u.float(), self.v.float()
-        # Per set of measured orders: their index by rounded order, and each pair's indices
-        # (a tracked frame measures the same orders every time).
-        self._order_tables: dict[bytes, tuple[dict, dict]] = {}
+        # Per set of measured orders: their index by rounded order, each pair's indices and
+        # each order rounded (a tracked frame measures the same orders every time).
+        self._order_tables: dict[bytes, tuple[dict, dict, dict]] = {}
         self.carrier = np.array(setup.carrier_cpp, dtype=np.float64)
         self.g_nominal = setup.pixel_um / setup.pattern.period_um
         # The DC (the specular wave) moves with the surface tilt, 2 tan(beta) / lambda: it is
@@ -575,21 +575,20 @@ class LobeMeter:
         kz = np.sqrt(np.clip(1 / lam ** 2 - (obj ** 2).sum(1), 0, None)) - 1 / lam
         table = self._order_tables.get(orders.tobytes())
         if table is None:
-            table = ({tuple(np.round(o, 6)): i for i, o in enumerate(orders)}, {})
+            table = ({tuple(np.round(o, 6)): i for i, o in enumerate(orders)}, {}, {})
             self._order_tables[orders.tobytes()] = table
-        index, memo = table
-
-        def pair(o: tuple[float, float]) -> tuple[int, int]:
-            got = memo.get(o)
-            if got is None:
-                got = memo[o] = (index[tuple(np.round(o, 6))],
-                                 index[tuple(np.round((-o[0], -o[1]), 6))])
-            return got
+        index, pairs_of, rounded_of = table
 
         def rounded(o: tuple[float, float]) -> tuple[float, float]:
-            got = memo.get(("rounded", o))
+            got = rounded_of.get(o)
             if got is None:
-                got = memo[("rounded", o)] = tuple(np.round(o, 6))
+                got = rounded_of[o] = tuple(np.round(o, 6))
+            return got
+
+        def pair(o: tuple[float, float]) -> tuple[int, int]:
+            got = pairs_of.get(o)
+            if got is None:
+                got = pairs_of[o] = (index[rounded(o)], index[rounded((-o[0], -o[1]))])
             return got
 
         # Pair sums: S = A + 2 pi Z d, d = 2 kz(t) - kz(t + o) - kz(t - o).

@@ -147,9 +147,8 @@ class PeriodCheck:
                 raise ValueError(f"a patch must be {n} x {n} px, got {tuple(img.shape)}")
         else:
             img = img[self.r0:self.r0 + n, self.c0:self.c0 + n]
-        patch_img = img
         field = self.focus.field(None, z_um, tilt_cpp=tuple(float(t) for t in tilt_cpp),
-                                 block=self.focus._spectrum(patch_img.contiguous()))
+                                 block=self.focus._spectrum(img.contiguous()))
         return _contrast(field.values)
 
     def survey(self, img: torch.Tensor, *, x_um: float, y_um: float, z_um: float,

@@ -222,8 +222,6 @@ class SurveyWorker(_ChildWorker):
                g: tuple[Any, Any], tilt_cpp: Any) -> None:
         """Start the survey of ``img`` (the frame, float32 (H, W), checked) at a pose; the
         arguments are :meth:`PeriodCheck.survey`'s."""
-        if not self.ready:
-            raise RuntimeError("the survey worker has not started (see poll_ready)")
         if self._pending:
             raise RuntimeError("one survey at a time: read the last one's result first")
         self._patch[...] = img[self._rows, self._cols].numpy()
@@ -238,8 +236,6 @@ class SurveyWorker(_ChildWorker):
             RuntimeError: the child did not answer within ``timeout_s`` or ended (the worker
                 is closed; ``failed`` says why).
         """
-        if not self._pending:
-            raise RuntimeError("no survey submitted")
         msg = self._answer(max(timeout_s, 1e-3))
         assert msg is not None
         side = 2 * self.check.reach + 1

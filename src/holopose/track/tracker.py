@@ -189,7 +189,7 @@ class Tracker:
             :meth:`close` ends the child (so does the tracker's garbage collection, and the
             end of this process).
         reread_ahead: the periodic code re-read (``reread_every``) in a child process too
-            (:class:`holopose.track.survey_worker.RereadWorker`, at a lower priority), so
+            (:class:`holopose.track.survey_worker.RereadWorker`, in the cores' idle time), so
             that a live loop never waits the tens of ms a full code reading takes: the frame
             due for it is handed over and tracking goes on; when the answer comes (a few
             frames later) the code's position of that frame is compared with the one tracked
@@ -276,11 +276,12 @@ class Tracker:
         self._seq = 0
 
     def start_check_ahead(self, wait_s: float = START_TIMEOUT_S) -> bool:
-        """Start the check-ahead child process now (it starts by itself at the first tracked
-        frame) and wait up to ``wait_s`` for it: a live loop that must not begin on the
-        slower thread path calls it after its first frame. False if there is none to start
-        (``check_ahead_in`` is not "process", or no frame has fixed the shape yet) or it
-        did not start (then the survey runs on a thread, and a warning said why)."""
+        """Start the check-ahead child processes now (the survey's, and the code re-read's
+        with ``reread_ahead``; they start by themselves after :data:`PROCESS_AFTER_TRACKED`
+        tracked frames) and wait up to ``wait_s`` for them: a live loop that must not begin
+        on the slower thread path calls it after its first frame. False if there is none to
+        start (``check_ahead_in`` is not "process", or no frame has fixed the shape yet) or
+        one did not start (its ``failed`` says why)."""
         if self.check_ahead_in != "process" or self.shape is None or not self.use_period_check:
             return False
         self._meter(self.shape)
