@@ -259,7 +259,7 @@ class LobeMeter:
 
     # ------------------------------------------------------------------ DFT machinery
     def _dft(self, wimg: torch.Tensor, f: np.ndarray, plain: np.ndarray | None = None,
-             second: bool | int = True, *, raw_mean: float | None = None
+             second: bool | int = True, *, raw: bool = False
              ) -> tuple[np.ndarray, tuple[np.ndarray, ...], np.ndarray]:
         """Windowed DFT of the frame, phase referenced to the centre pixel, in one product.
 
@@ -270,9 +270,10 @@ class LobeMeter:
             second: also the second moments; an index q: Myy of every frequency (it needs
                 no more columns) but Mxx of frequency q only (NaN elsewhere), a product about
                 a fifth narrower.
-            raw_mean: ``wimg`` is the raw frame and this its mean: the window (separable) and
-                the mean's removal go into the kernels and the product's rows, which spares
-                three passes over the frame (a tracked frame).
+            raw: ``wimg`` is the raw frame: the window (separable) and the mean's removal go
+                into the kernels and the product's rows, and the mean comes from one more
+                column of the product (ones, in the zero columns that pad it anyway), which
+                spares four passes over the frame (a tracked frame).
 
         Returns:
             A (K,), the moments (Mx, My, Mxx, Myy) (K,) each -- sums of the windowed frame
@@ -295,21 +296,28 @@ class LobeMeter:
         only = None if isinstance(second, bool) else int(second)
         xx = slice(None, k) if only is None else slice(only, only + 1)
         cols = [cx, sx, cx[:k] * u, sx[:k] * u, cx[xx] * u2, sx[xx] * u2]
-        # Zero columns up to a multiple of 8: MKL's single-thread product is slower on a
-        # ragged last tile (44 columns took 1.8 ms, 48 columns 1.4 ms, on 1024 x 1024).
-        pad = -sum(len(c) for c in cols) % 8
-        if pad:
-            cols.append(torch.zeros((pad, cx.shape[1]), dtype=cx.dtype))
-        kernel = torch.cat(cols, 0).T.contiguous()
         n = k + j
         kx = k if only is None else 1
         # Column blocks (cos, sin) of each sum: n, n, k, k, kx, kx wide.
         edges = np.cumsum([0, n, n, k, k, kx, kx])
-        if raw_mean is None:
-            rows = (wimg @ kernel).double()                           # (H, 2(K+J) + 4K)
+        width = int(edges[-1])
+        if raw:
+            cols.append(torch.ones((1, cx.shape[1]), dtype=cx.dtype))   # the row sums
+        # Zero columns up to a multiple of 8: MKL's single-thread product is slower on a
+        # ragged last tile (44 columns took 1.8 ms, 48 columns 1.4 ms, on 1024 x 1024).
+        pad = -(width + int(raw)) % 8
+        if pad:
+            cols.append(torch.zeros((pad, cx.shape[1]), dtype=cx.dtype))
+        kernel = torch.cat(cols, 0)
+        if raw:
+            kernel[:width] *= self._wx
+        kernel = kernel.T.contiguous()
+        if not raw:
+            rows = (wimg @ kernel)[:, :width].double()                 # (H, 2(K+J) + 4K)
         else:
-            kernel = kernel * self._wx[:, None]
-            rows = ((wimg @ kernel).double() - raw_mean * kernel.sum(0).double()) \
+            product = (wimg @ kernel).double()
+            mean = float(product[:, width].sum()) / wimg.numel()
+            rows = (product[:, :width] - mean * kernel[:, :width].sum(0).double()) \
                 * self._wy[:, None]
 
         def block(b: int) -> torch.Tensor:
@@ -501,8 +509,7 @@ class LobeMeter:
                 plain = np.concatenate([self.carrier + tilt + code[:, :1] * g1
                                         + code[:, 1:] * g2, probes])
             a, (mx, my, mxx, myy), a_plain = self._dft(
-                wimg, f, plain, second=turn_lobe if lean else True,
-                raw_mean=float(img.mean()) if lean else None)
+                wimg, f, plain, second=turn_lobe if lean else True, raw=lean)
             # Newton on the phase of the lobe: Im(M/A) = 2 pi delta var, var the lobe's own
             # spatial variance (window times illumination times pattern), not the window's.
             cx, cy = mx / a, my / a
