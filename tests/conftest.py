@@ -1,3 +1,6 @@
+import os
+import threading
+
 import numpy as np
 import pytest
 import torch
@@ -50,3 +53,28 @@ def corr(a: torch.Tensor, b: torch.Tensor) -> float:
     a = a - a.mean()
     b = b - b.mean()
     return float((a * b.conj()).sum().abs() / (a.abs().norm() * b.abs().norm()))
+
+
+def in_a_thread(fn):
+    """fn() on a fresh thread (a policy set there dies with it); its result or exception."""
+    out: dict = {}
+
+    def run():
+        try:
+            out["value"] = fn()
+        except BaseException as exc:  # handed back to the test
+            out["error"] = exc
+    t = threading.Thread(target=run)
+    t.start()
+    t.join()
+    if "error" in out:
+        raise out["error"]
+    return out["value"]
+
+
+def fifo_refusal() -> str:
+    """"" where this process may use SCHED_FIFO, else why not (tried on a throwaway thread)."""
+    if not (hasattr(os, "sched_setscheduler") and hasattr(os, "SCHED_FIFO")):
+        return "no SCHED_FIFO on this platform"
+    from holopose.track.priority import set_fifo
+    return in_a_thread(lambda: set_fifo(1))

@@ -396,7 +396,7 @@ def test_the_code_re_read_in_a_child_process(canvas):
     tracking goes on; its answers are compared with the positions tracked for those frames.
     A tracked position three periods off (forced here) is caught when its answer comes: the
     frame at hand is measured absolutely, with remeasure "reread"."""
-    import time as _time
+    import select
     v = 0.4 * P
     tracker = Tracker(SMALL, reread_every=3, check_ahead="process", reread_ahead=True)
     out = []
@@ -411,7 +411,10 @@ def test_the_code_re_read_in_a_child_process(canvas):
             frame, xt, yt, n = tracker._reread_pending
             tracker._reread_pending = (frame, xt + 3 * P, yt, n)    # as if it had slipped
             forced = True
-        _time.sleep(0.05)        # the child's answer arrives within a frame or two
+        if tracker._reread_pending is not None and tracker._rereader is not None:
+            # Its answer, before the next frame (the child runs in the idle time only, which
+            # a loaded machine may not leave it for a while).
+            select.select([tracker._rereader._proc.stdout], [], [], 120.0)
     tracker.close()
     assert tracker.rereads_ahead["agreed"] >= 2, tracker.rereads_ahead
     assert tracker.rereads_ahead["corrected"] == 1 and forced
@@ -425,7 +428,7 @@ def test_the_code_re_read_in_a_child_process(canvas):
 def test_a_code_re_read_overtaken_by_an_absolute_measurement_is_dropped(canvas):
     """An answer that comes after the track was measured absolutely again is stale: counted,
     not applied."""
-    import time as _time
+    import select
     tracker = Tracker(SMALL, reread_every=2, check_ahead="process", reread_ahead=True)
     tracker.update(canvas.frame(X0, Y0, 5.0, seed=0), index=0)
     assert tracker.start_check_ahead()
@@ -435,7 +438,9 @@ def test_a_code_re_read_overtaken_by_an_absolute_measurement_is_dropped(canvas):
         k += 1
     assert tracker._reread_pending is not None
     tracker.reset()                       # the next frame is measured absolutely
-    _time.sleep(0.5)
+    # The child runs in the idle time only: on a loaded machine its answer takes a while.
+    out = tracker._rereader._proc.stdout
+    assert select.select([out], [], [], 120.0)[0], "the re-read child never answered"
     for j in range(k, k + 3):
         tracker.update(canvas.frame(X0 + 0.3 * j, Y0, 5.0, seed=j), index=j)
     tracker.close()

@@ -17,6 +17,8 @@ from holopose.pose import measure_pose
 from holopose.track import CsvSink, PoseServer, SimulatedSource, Tracker, read_poses, run_tracking
 from holopose.track.stream import iter_stream
 
+from conftest import fifo_refusal
+
 SETUP = hp.SetUp.default()
 SMALL = SETUP.replace(shape=(768, 768))   # 52 periods: enough for the 12-bit code
 
@@ -126,10 +128,11 @@ def test_cli_pose_and_track(tmp_path):
     bad = np.stack([stack[0][:512, :512]])
     out = tmp_path / "poses.csv"
     res = runner.invoke(cli, ["track", str(tmp_path / "stack.tif"), "--out", str(out),
-                              "--json"])
+                              "--realtime-priority", "5", "--json"])
     assert res.exit_code == 0, res.output
     summary = json.loads(res.output.strip().splitlines()[-1])
     assert summary["frames"] == 5
+    assert summary["realtime"] == (fifo_refusal() == "")     # else a warning said why
     table = read_poses(out)
     assert table["decoded"].sum() == 5
     res = runner.invoke(cli, ["track", str(tmp_path / "stack.tif"), "--out", str(out)])

@@ -152,11 +152,16 @@ def bench_track_stress_cmd(frames: int | None, seed: int, as_json: bool) -> None
 @click.option("--switch-interval-ms", type=float, default=None,
               help="The interpreter's thread switch interval while tracking, ms (default "
                    "0.5; 0: leave Python's own, 5 ms).")
+@click.option("--realtime-priority", type=click.IntRange(1, 49), default=None,
+              help="Run the tracking thread, the survey's child and the stream's sender at "
+                   "Linux SCHED_FIFO with this priority (needs root, CAP_SYS_NICE or ulimit "
+                   "-r; a warning says when refused). Default: the normal policy.")
 @_json_opt
 @_friendly
 def bench_latency_cmd(fps: float, frames: int, queue_size: int, unique_frames: int,
                       reread_every: int, reread_ahead: bool, threads: int, check_ahead: str,
-                      switch_interval_ms: float | None, as_json: bool) -> None:
+                      switch_interval_ms: float | None, realtime_priority: int | None,
+                      as_json: bool) -> None:
     """Frame arrival to pose received by a client of the TCP stream (1024 x 1024, paced)."""
     from holopose.track.live import latency_benchmark
     import torch
@@ -170,6 +175,7 @@ def bench_latency_cmd(fps: float, frames: int, queue_size: int, unique_frames: i
                             check_ahead={"auto": None, "off": False}.get(check_ahead,
                                                                          check_ahead),
                             switch_interval_s=interval,
+                            realtime_priority=realtime_priority,
                             progress=not as_json)
     _emit(as_json, rec, f"{rec['frames']} frames at {rec['fps']:g} frames/s "
                         f"({rec['shape'][0]} x {rec['shape'][1]}, {rec['torch_threads']} "

@@ -25,13 +25,18 @@ from holopose.cli.common import _emit, _friendly, _json_opt, _load_setup, _setup
               help="Frame rate for the timestamps of files without any.")
 @click.option("--wait-clients", type=int, default=0, show_default=True,
               help="With --serve: wait (up to 30 s) for this many clients before starting.")
+@click.option("--realtime-priority", type=click.IntRange(1, 49), default=None,
+              help="Track, survey and stream at Linux SCHED_FIFO with this priority, ahead "
+                   "of everything else on the machine (needs root, CAP_SYS_NICE or ulimit "
+                   "-r; a warning says when refused).")
 @click.option("--overwrite", is_flag=True)
 @_setup_opt
 @_json_opt
 @_friendly
 def track(source: str, out: str, serve: str | None, reread_every: int, max_frames: int | None,
-          z_prior_um: float | None, fps: float | None, wait_clients: int, overwrite: bool,
-          setup_path: str | None, as_json: bool) -> None:
+          z_prior_um: float | None, fps: float | None, wait_clients: int,
+          realtime_priority: int | None, overwrite: bool, setup_path: str | None,
+          as_json: bool) -> None:
     """Track the pattern through SOURCE and write one pose per frame.
 
     SOURCE: a multi-page TIFF, a folder of images, a .npy stack (N, H, W), a video (.mp4,
@@ -43,6 +48,7 @@ def track(source: str, out: str, serve: str | None, reread_every: int, max_frame
     """
     from holopose.runtime import tune_allocator
     from holopose.track import CsvSink, JsonLinesSink, Tracker, open_source, run_tracking
+    from holopose.track.priority import realtime
     tune_allocator()  # frame by frame: keep freed buffers rather than re-fault fresh pages
     out_path = Path(out)
     if out_path.exists() and not overwrite:
@@ -69,16 +75,20 @@ def track(source: str, out: str, serve: str | None, reread_every: int, max_frame
 
         # A live source must not wait for a code re-read: it runs beside the tracker.
         tracker = Tracker(setup, reread_every=reread_every, z_prior_um=z_prior_um,
-                          reread_ahead=live)
+                          reread_ahead=live, realtime_priority=realtime_priority)
         publishers = []
         if serve:
-            publishers.append(_publisher(serve, wait_clients, as_json))
+            publishers.append(_publisher(serve, wait_clients, as_json, realtime_priority))
         sink = JsonLinesSink(out_path) if out_path.suffix.lower() in (".jsonl", ".ndjson") \
             else CsvSink(out_path)
         try:
             total = len(src) if hasattr(src, "__len__") else None
-            summary = run_tracking(all_frames(), tracker, sinks=[sink], publishers=publishers,
-                                   max_frames=max_frames, progress=not as_json, total=total)
+            with realtime(realtime_priority) as got:
+                summary = run_tracking(all_frames(), tracker, sinks=[sink],
+                                       publishers=publishers, max_frames=max_frames,
+                                       progress=not as_json, total=total)
+            summary["realtime"] = bool(got)
+            tracker.close()
         finally:
             sink.close()
             for pub in publishers:
@@ -95,7 +105,8 @@ def track(source: str, out: str, serve: str | None, reread_every: int, max_frame
                             f"{summary['time_ms_median_all']:.1f} ms per frame")
 
 
-def _publisher(spec: str, wait_clients: int, quiet: bool):
+def _publisher(spec: str, wait_clients: int, quiet: bool,
+               realtime_priority: int | None = None):
     from holopose.track import PoseServer, ZmqPublisher
     if spec.startswith("zmq+tcp://"):
         return ZmqPublisher(spec[len("zmq+"):])
@@ -104,7 +115,7 @@ def _publisher(spec: str, wait_clients: int, quiet: bool):
     host, _, port = spec[len("tcp://"):].rpartition(":")
     if not host or not port.isdigit():
         raise ValueError(f"--serve takes tcp://HOST:PORT, got {spec!r}")
-    server = PoseServer(host=host, port=int(port)).start()
+    server = PoseServer(host=host, port=int(port), realtime_priority=realtime_priority).start()
     if not quiet:
         click.echo(f"streaming poses on tcp://{server.address[0]}:{server.address[1]}", err=True)
     if wait_clients:

@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from holopose.optics.setup import SetUp
+from holopose.track.priority import realtime
 from holopose.track.run import SWITCH_INTERVAL_S, switch_interval
 from holopose.track.tracker import Tracker
 
@@ -176,8 +177,8 @@ class PacedSource:
 
 
 def run_live(queue: FrameQueue, tracker: Tracker, *, publishers: Sequence[Any] = (),
-             sinks: Sequence[Any] = (), switch_interval_s: float | None = SWITCH_INTERVAL_S
-             ) -> dict[str, Any]:
+             sinks: Sequence[Any] = (), switch_interval_s: float | None = SWITCH_INTERVAL_S,
+             realtime_priority: int | None = None) -> dict[str, Any]:
     """Track the frames of a queue until it is closed and empty; publish every pose.
 
     Each record gets ``seq`` (0, 1, 2, ... without gaps: the records of this loop),
@@ -185,15 +186,20 @@ def run_live(queue: FrameQueue, tracker: Tracker, *, publishers: Sequence[Any] =
     frame's arrival (Unix time, s), so that a client computes its latency as its own clock
     minus ``t_s`` (same host). The interpreter's thread switch interval is
     ``switch_interval_s`` during the loop (:data:`holopose.track.run.SWITCH_INTERVAL_S`; None:
-    the process's own).
+    the process's own). The calling thread runs at Linux ``SCHED_FIFO`` with
+    ``realtime_priority`` during the loop (default: the tracker's ``realtime_priority``;
+    :func:`holopose.track.priority.realtime`: a :class:`RuntimeWarning` where it is refused).
 
     Returns:
         frames tracked, the queue's statistics, the counts per mode, the re-measurements by
         reason, the tracker's time per frame (median, p99, max, ms) and the first tracked
         frame's number (``first_track_frame``, -1 if none).
     """
-    with switch_interval(switch_interval_s):
-        return _run_live(queue, tracker, publishers, sinks)
+    priority = tracker.realtime_priority if realtime_priority is None else realtime_priority
+    with switch_interval(switch_interval_s), realtime(priority) as got:
+        summary = _run_live(queue, tracker, publishers, sinks)
+    summary["realtime"] = bool(got)
+    return summary
 
 
 def _run_live(queue: FrameQueue, tracker: Tracker, publishers: Sequence[Any],
@@ -273,6 +279,7 @@ def latency_benchmark(*, fps: float = 100.0, frames: int = 1000, queue_size: int
                       amplitude_um: float = 200.0, rest_s: float = 1.0,
                       check_ahead: bool | str | None = None,
                       switch_interval_s: float | None = SWITCH_INTERVAL_S,
+                      realtime_priority: int | None = None,
                       progress: bool = True) -> dict[str, Any]:
     """Frame arrival to pose received, through the whole live path, on this machine.
 
@@ -294,6 +301,9 @@ def latency_benchmark(*, fps: float = 100.0, frames: int = 1000, queue_size: int
             frames at each re-read).
         check_ahead: the tracker's :class:`~holopose.track.Tracker` ``check_ahead``.
         switch_interval_s: :func:`run_live`'s (None: the interpreter's own, 5 ms by default).
+        realtime_priority: the tracking thread, the survey's child and the stream's sender
+            at ``SCHED_FIFO`` with this priority (:mod:`holopose.track.priority`; the
+            controller's client stays at the normal policy). None: all at the normal policy.
 
     Returns:
         The record of the last JSON line: ``p50_ms``, ``p99_ms``, ``max_ms`` over the frames
@@ -331,7 +341,8 @@ def latency_benchmark(*, fps: float = 100.0, frames: int = 1000, queue_size: int
         print(f"simulated {len(imgs)} frames of {s.shape[0]} x {s.shape[1]} px in {sim_s:.0f} s",
               file=sys.stderr, flush=True)
     tracker = Tracker(s, reread_every=reread_every, period_check=period_check,
-                      check_ahead=check_ahead, reread_ahead=reread_ahead)
+                      check_ahead=check_ahead, reread_ahead=reread_ahead,
+                      realtime_priority=realtime_priority)
     for k in range(4):     # warm the meters (their grids, every path)
         tracker.update(imgs[n_rest + k], index=k)
     tracker.start_check_ahead()    # its child process ready before the first paced frame
@@ -339,7 +350,8 @@ def latency_benchmark(*, fps: float = 100.0, frames: int = 1000, queue_size: int
     tracker.reset_counters()
     import os
     import tempfile
-    with tempfile.TemporaryDirectory() as tmp, PoseServer(queue_size=256) as server:
+    with tempfile.TemporaryDirectory() as tmp, \
+            PoseServer(queue_size=256, realtime_priority=realtime_priority) as server:
         out = os.path.join(tmp, "client.json")
         host, port = server.address
         client = subprocess.Popen([sys.executable, "-c", _CLIENT, host, str(port), out],
@@ -355,8 +367,12 @@ def latency_benchmark(*, fps: float = 100.0, frames: int = 1000, queue_size: int
         source.start()
         summary = run_live(queue, tracker, publishers=[server],
                            switch_interval_s=switch_interval_s)
+        worker = tracker._worker
+        survey_rt = bool(realtime_priority is not None and worker is not None
+                         and not worker.realtime_refused)
         source.join()
         wall = time.perf_counter() - t1
+        server_stats = server.stats()
         server.close(timeout_s=5.0)
         client.wait(timeout=60)
         with open(out) as fh:
@@ -386,6 +402,9 @@ def latency_benchmark(*, fps: float = 100.0, frames: int = 1000, queue_size: int
         "dropped_moving": int((dropped_idx >= rest).sum()),
         "dropped": int(queue.dropped),
         "dropped_once_tracking": int((dropped_idx > first).sum()) if first >= 0 else -1,
+        # which ones, against the first tracked frame (at most 20)
+        "dropped_once_tracking_after": [int(i - first) for i in dropped_idx[dropped_idx > first]
+                                        ][:20] if first >= 0 else [],
         "records_lost": int((np.diff(seqs) - 1).clip(min=0).sum()) if len(seqs) else 0,
         "first_track_frame": first, "counts": summary["counts"],
         "remeasures": summary["remeasures"], "slips_caught": summary["slips_caught"],
@@ -396,6 +415,10 @@ def latency_benchmark(*, fps: float = 100.0, frames: int = 1000, queue_size: int
         "wall_s": wall, "simulate_s": sim_s, "torch_threads": torch.get_num_threads(),
         "reread_every": reread_every, "period_check": period_check,
         "check_ahead": tracker.check_ahead, "check_ahead_in": tracker.check_ahead_in,
+        "realtime_priority": realtime_priority,
+        "realtime": {"tracking_thread": summary["realtime"], "survey_child": survey_rt,
+                     "stream_sender": bool(realtime_priority is not None and not any(
+                         c.get("realtime_refused") for c in server_stats))},
         "switch_interval_ms": (None if switch_interval_s is None
                                else 1e3 * float(switch_interval_s)),
         "max_speed_um_per_frame": float(np.hypot(*np.diff(path[:, :2], axis=0).T).max()),

@@ -25,6 +25,7 @@ from collections import deque
 from collections.abc import Iterator, Mapping
 from typing import Any
 
+from holopose.track.priority import check_priority, set_fifo
 from holopose.track.records import FORMAT, READABLE_FORMATS
 from holopose.track.sinks import decode_json_record, json_header, json_record
 
@@ -47,8 +48,11 @@ def _check_count(name: str, value: Any, minimum: int) -> int:
 class _Client:
     """One connected client: its bounded queue, counters and sender thread."""
 
-    def __init__(self, sock: socket.socket, peer: str, queue_size: int):
+    def __init__(self, sock: socket.socket, peer: str, queue_size: int,
+                 realtime_priority: int | None = None):
         self.sock = sock
+        self.realtime_priority = realtime_priority
+        self.realtime_refused = ""
         self.peer = peer
         self.queue: deque[dict[str, Any]] = deque()
         self.queue_size = queue_size
@@ -72,6 +76,8 @@ class _Client:
             self.cond.notify()
 
     def _run(self) -> None:
+        if self.realtime_priority is not None:
+            self.realtime_refused = set_fifo(self.realtime_priority)
         try:
             self.sock.sendall((json.dumps(stream_header()) + "\n").encode())
             while True:
@@ -101,8 +107,11 @@ class _Client:
 
     def stats(self) -> dict[str, Any]:
         with self.cond:
-            return {"peer": self.peer, "sent": self.sent, "dropped": self.dropped,
-                    "queued": len(self.queue), "connected": self.connected}
+            out = {"peer": self.peer, "sent": self.sent, "dropped": self.dropped,
+                   "queued": len(self.queue), "connected": self.connected}
+            if self.realtime_priority is not None:
+                out["realtime_refused"] = self.realtime_refused
+            return out
 
 
 class PoseServer:
@@ -117,13 +126,20 @@ class PoseServer:
         send_buffer_bytes: kernel send buffer per client socket (SO_SNDBUF), bytes, or None for
             the OS default. Small keeps a slow client's backlog (and so its latency) small, as
             records then wait in the queue, where the oldest are dropped, not in the kernel.
+        realtime_priority: each client's sender thread at Linux ``SCHED_FIFO`` with this
+            priority (1..49, :mod:`holopose.track.priority`; as the tracker's), so that a
+            pose is sent as soon as it is published; None: the normal policy. A refusal
+            leaves the thread at the normal policy and the reason in that client's
+            :meth:`stats` (``realtime_refused``).
 
     Records published before a client connects are not replayed to it. Use as a context
     manager (``with PoseServer() as server:``), or call :meth:`start` and :meth:`close`.
     """
 
     def __init__(self, host: str = "127.0.0.1", port: int = 0, queue_size: int = 64, *,
-                 send_buffer_bytes: int | None = 65536):
+                 send_buffer_bytes: int | None = 65536,
+                 realtime_priority: int | None = None):
+        self.realtime_priority = check_priority(realtime_priority)
         if not isinstance(host, str) or not host:
             raise ValueError(f"host must be an address string such as '127.0.0.1', got {host!r}")
         self.host = host
@@ -236,7 +252,8 @@ class PoseServer:
                 conn.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, self.send_buffer_bytes)
         except OSError:
             pass  # an option the platform lacks changes latency, not correctness
-        client = _Client(conn, f"{addr[0]}:{addr[1]}", self.queue_size)
+        client = _Client(conn, f"{addr[0]}:{addr[1]}", self.queue_size,
+                         self.realtime_priority)
         with self._lock:
             if self._closed:
                 conn.close()
@@ -274,8 +291,9 @@ class PoseServer:
 
     def stats(self) -> list[dict[str, Any]]:
         """Per client, in connection order (disconnected ones included): ``peer``
-        ("host:port"), ``sent`` and ``dropped`` record counts, ``queued`` (waiting now) and
-        ``connected``."""
+        ("host:port"), ``sent`` and ``dropped`` record counts, ``queued`` (waiting now),
+        ``connected``, and with a ``realtime_priority`` ``realtime_refused`` (why its sender
+        thread did not get it; "" when it did)."""
         with self._lock:
             clients = list(self._clients)
         return [c.stats() for c in clients]

@@ -31,6 +31,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import warnings
 import weakref
 from typing import Any
 
@@ -39,6 +40,7 @@ import torch
 
 from holopose.optics.setup import SetUp
 from holopose.track.periodcheck import PeriodCheck, PeriodSurvey
+from holopose.track.priority import check_priority, set_fifo
 
 __all__ = ["RereadWorker", "SurveyWorker"]
 
@@ -197,20 +199,35 @@ class SurveyWorker(_ChildWorker):
     Args:
         setup: the set-up (the child rebuilds it from :meth:`SetUp.to_dict`).
         shape: (H, W) of the frames.
+        realtime_priority: the child at ``SCHED_FIFO`` with this priority (1..49;
+            :mod:`holopose.track.priority`), set from here as it starts; None: the normal
+            policy. A refusal leaves it at the normal policy, with a :class:`RuntimeWarning`
+            and the reason in :attr:`realtime_refused`.
 
     Use :meth:`submit` with a frame and a pose, then :meth:`result` for its
     :class:`PeriodSurvey`; one survey at a time. :attr:`ready` says whether the child has
     started; :attr:`failed` holds why it stopped, if it did (the worker is then closed).
     """
 
-    def __init__(self, setup: SetUp, shape: tuple[int, int]):
+    def __init__(self, setup: SetUp, shape: tuple[int, int], *,
+                 realtime_priority: int | None = None):
         if not isinstance(setup, SetUp):
             raise TypeError(f"setup must be a holopose.SetUp, got {type(setup).__name__}")
+        check_priority(realtime_priority)
         self.check = PeriodCheck(setup, tuple(shape))
         self._patch_shape, self._score_at, self._cshape, self._contrast_at, size = \
             _layout(self.check)
         super().__init__({"role": "survey", "setup": setup.to_dict(),
                           "shape": list(self.check.shape)}, size)
+        #: why the child did not get its real-time priority ("" when it did, or none asked)
+        self.realtime_refused = ""
+        if realtime_priority is not None:
+            # Its only thread exists now; any it starts later inherits the policy.
+            self.realtime_refused = set_fifo(realtime_priority, self._proc.pid)
+            if self.realtime_refused:
+                warnings.warn(f"the survey child's real-time priority {realtime_priority} "
+                              f"was not set: {self.realtime_refused}", RuntimeWarning,
+                              stacklevel=2)
         r0, c0 = self.check.r0, self.check.c0
         self._rows = slice(r0, r0 + self._patch_shape[0])
         self._cols = slice(c0, c0 + self._patch_shape[1])

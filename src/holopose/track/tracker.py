@@ -42,6 +42,7 @@ from holopose.pose.spectral import AbsoluteMeter, AbsoluteResult
 from holopose.track.motion import MotionModel
 from holopose.track.periodcheck import (CONTRAST_Z_TOLERANCE_UM, SURVEY_TOLERANCE_PERIODS,
                                         PeriodCheck)
+from holopose.track.priority import check_priority
 from holopose.track.records import POSE_COLUMNS, REMEASURE_REASONS
 from holopose.track.survey_worker import START_TIMEOUT_S, RereadWorker, SurveyWorker
 
@@ -201,6 +202,12 @@ class Tracker:
             cores' idle time) hands the re-read back to the tracking thread. Off by
             default: the answers' timing depends on the machine, so a file tracked twice
             could differ in its notes; ``holopose track`` turns it on for live sources.
+        realtime_priority: the survey's child process at Linux ``SCHED_FIFO`` with this
+            priority (1..49, :mod:`holopose.track.priority`), and :func:`holopose.track.live.
+            run_live`'s tracking thread too: the threads a pose waits for preempt everything
+            else that runs. None (default): the normal policy. Without the right to it (root,
+            ``CAP_SYS_NICE`` or ``ulimit -r``) a :class:`RuntimeWarning` says so and all runs
+            at the normal policy. The code re-read's child stays in the idle time.
 
     ``counts`` holds the number of frames of each mode, ``remeasures`` the full measurements by
     reason (:data:`holopose.track.records.REMEASURE_REASONS`), ``slips_caught`` the tracked
@@ -214,9 +221,10 @@ class Tracker:
                  crop: int | tuple[int, int] | str = "auto",
                  motion: MotionModel | None = None, gate_periods: float = GATE_PERIODS,
                  period_check: bool = True, check_ahead: bool | str | None = None,
-                 reread_ahead: bool = False):
+                 reread_ahead: bool = False, realtime_priority: int | None = None):
         if not isinstance(setup, SetUp):
             raise TypeError(f"setup must be a holopose.SetUp, got {type(setup).__name__}")
+        self.realtime_priority = check_priority(realtime_priority)
         if not isinstance(reread_every, int) or reread_every < 0:
             raise ValueError(f"reread_every must be an integer >= 0, got {reread_every!r}")
         if not (isinstance(gate_periods, (int, float)) and 0 < gate_periods <= 1.4):
@@ -316,7 +324,8 @@ class Tracker:
         if self._worker is None and self.check_ahead_in == "process" and start:
             assert self.shape is not None
             try:
-                self._worker = SurveyWorker(self.setup, self.shape)
+                self._worker = SurveyWorker(self.setup, self.shape,
+                                            realtime_priority=self.realtime_priority)
             except OSError as exc:
                 self._worker_failed(f"could not start ({exc})")
         return self._worker
