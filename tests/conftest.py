@@ -1,4 +1,3 @@
-import os
 import threading
 
 import numpy as np
@@ -70,11 +69,3 @@ def in_a_thread(fn):
     if "error" in out:
         raise out["error"]
     return out["value"]
-
-
-def fifo_refusal() -> str:
-    """"" where this process may use SCHED_FIFO, else why not (tried on a throwaway thread)."""
-    if not (hasattr(os, "sched_setscheduler") and hasattr(os, "SCHED_FIFO")):
-        return "no SCHED_FIFO on this platform"
-    from holopose.track.priority import set_fifo
-    return in_a_thread(lambda: set_fifo(1))

@@ -325,9 +325,19 @@ def test_frame_queue_drops_the_oldest_and_counts_every_drop():
     assert q.get()[0].index == 4 and q.get() is None
     with pytest.raises(RuntimeError):
         q.put(QueuedFrame(9, 0.0, None))
-    assert q.stats() == {"put": 5, "dropped": 3, "got": 2, "max_depth": 2, "maxsize": 2}
+    assert q.stats() == {"put": 5, "dropped": 3, "skipped": 0, "got": 2, "max_depth": 2,
+                         "maxsize": 2}
     with pytest.raises(ValueError):
         FrameQueue(0)
+    # After a stall: the newest frame, the older ones dropped and counted.
+    q = FrameQueue(3)
+    for k in range(3):
+        q.put(QueuedFrame(k, 0.0, None))
+    item, dropped = q.get(newest=True)
+    assert item.index == 2 and dropped == 2 and q.dropped_indices == [0, 1] and len(q) == 0
+    assert q.stats()["skipped"] == 2
+    q.put(QueuedFrame(3, 0.0, None))
+    assert q.get(newest=True) == (QueuedFrame(3, 0.0, None), 2)     # nothing older: no drop
 
 
 def test_paced_source_delivers_in_order_and_closes():
@@ -344,7 +354,8 @@ def test_paced_source_delivers_in_order_and_closes():
 def test_live_stream_carries_seq_and_frame_drops(canvas):
     """Frames through a queue that drops (a slow tracker), tracked and published: the client
     sees seq without gaps, the dropped frames as gaps in ``frame`` and in
-    ``frames_dropped``."""
+    ``frames_dropped``. After the first frame (measured absolutely) the loop takes the
+    newest frame held, the older one dropped and counted."""
     pos = [(-30 + 0.2 * P * k, 0.0) for k in range(8)]
     frames = [canvas.frame(X0 + x, Y0 + y, 5.0, seed=k) for k, (x, y) in enumerate(pos)]
     q = FrameQueue(3)
@@ -382,13 +393,15 @@ def test_live_stream_carries_seq_and_frame_drops(canvas):
         feeder.join()
         server.close(timeout_s=5.0)
         th.join(10.0)
-    assert [r["seq"] for r in received] == list(range(len(received))) == list(range(5))
-    assert [r["frame"] for r in received] == [3, 4, 5, 6, 7]
-    assert [r["frames_dropped"] for r in received] == [3, 3, 3, 3, 3]
-    assert summary["queue"]["dropped"] == q.dropped == 3 and q.dropped_indices == [0, 1, 2]
+    assert [r["seq"] for r in received] == list(range(len(received))) == list(range(4))
+    assert [r["frame"] for r in received] == [3, 5, 6, 7]       # 4 skipped after 3's acquire
+    assert received[0]["mode"] == "acquire"
+    assert [r["frames_dropped"] for r in received] == [3, 4, 4, 4]
+    assert summary["queue"]["dropped"] == q.dropped == 4 and q.dropped_indices == [0, 1, 2, 4]
+    assert summary["queue"]["skipped"] == 1
     assert all(r["dropped"] == 0 for r in received)       # none lost on the socket
     assert all(r["decoded"] for r in received) and received[-1]["mode"] == "track"
-    assert summary["frames"] == 5
+    assert summary["frames"] == 4
 
 
 def test_the_code_re_read_in_a_child_process(canvas):

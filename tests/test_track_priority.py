@@ -9,9 +9,9 @@ import pytest
 
 import holopose as hp
 from holopose.track import PoseServer, Tracker
-from holopose.track.priority import check_priority, realtime, set_fifo
+from holopose.track.priority import check_priority, fifo_refusal, realtime, set_fifo
 
-from conftest import fifo_refusal, in_a_thread
+from conftest import in_a_thread
 
 SMALL = hp.SetUp.default().replace(shape=(768, 768))
 
@@ -84,3 +84,11 @@ def test_the_survey_child_and_the_stream_sender_run_at_the_priority():
             sock.makefile().readline()     # the header: the sender thread has started
             stats = server.stats()
     assert stats[0]["realtime_refused"] == ""
+
+
+def test_the_refusal_probe_leaves_the_caller_alone():
+    if not hasattr(os, "sched_getscheduler"):
+        pytest.skip("no scheduling policies on this platform")
+    before = os.sched_getscheduler(0)
+    why = fifo_refusal()
+    assert isinstance(why, str) and os.sched_getscheduler(0) == before

@@ -15,9 +15,8 @@ from holopose.cli.main import cli
 from holopose.demo import lissajous_poses
 from holopose.pose import measure_pose
 from holopose.track import CsvSink, PoseServer, SimulatedSource, Tracker, read_poses, run_tracking
+from holopose.track.priority import fifo_refusal
 from holopose.track.stream import iter_stream
-
-from conftest import fifo_refusal
 
 SETUP = hp.SetUp.default()
 SMALL = SETUP.replace(shape=(768, 768))   # 52 periods: enough for the 12-bit code

@@ -152,10 +152,11 @@ def bench_track_stress_cmd(frames: int | None, seed: int, as_json: bool) -> None
 @click.option("--switch-interval-ms", type=float, default=None,
               help="The interpreter's thread switch interval while tracking, ms (default "
                    "0.5; 0: leave Python's own, 5 ms).")
-@click.option("--realtime-priority", type=click.IntRange(1, 49), default=None,
+@click.option("--realtime-priority", type=click.IntRange(0, 49), default=None,
               help="Run the tracking thread, the survey's child and the stream's sender at "
                    "Linux SCHED_FIFO with this priority (needs root, CAP_SYS_NICE or ulimit "
-                   "-r; a warning says when refused). Default: the normal policy.")
+                   "-r). Default: 10 where this process may, else the normal policy (the "
+                   "JSON's realtime says which); 0: the normal policy.")
 @_json_opt
 @_friendly
 def bench_latency_cmd(fps: float, frames: int, queue_size: int, unique_frames: int,
@@ -169,13 +170,16 @@ def bench_latency_cmd(fps: float, frames: int, queue_size: int, unique_frames: i
     from holopose.track.run import SWITCH_INTERVAL_S
     interval = (SWITCH_INTERVAL_S if switch_interval_ms is None
                 else None if switch_interval_ms == 0 else switch_interval_ms / 1e3)
+    if realtime_priority is None:
+        from holopose.track.priority import fifo_refusal
+        realtime_priority = 10 if not fifo_refusal() else 0
     rec = latency_benchmark(fps=fps, frames=frames, queue_size=queue_size,
                             unique_frames=unique_frames, reread_every=reread_every,
                             reread_ahead=reread_ahead,
                             check_ahead={"auto": None, "off": False}.get(check_ahead,
                                                                          check_ahead),
                             switch_interval_s=interval,
-                            realtime_priority=realtime_priority,
+                            realtime_priority=realtime_priority or None,
                             progress=not as_json)
     _emit(as_json, rec, f"{rec['frames']} frames at {rec['fps']:g} frames/s "
                         f"({rec['shape'][0]} x {rec['shape'][1]}, {rec['torch_threads']} "

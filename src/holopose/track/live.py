@@ -54,8 +54,8 @@ class FrameQueue:
             behind by one frame catches up with the newest, not a backlog.
 
     ``put`` never blocks; ``get`` waits. Counters: ``put_count``, ``dropped`` (frames dropped
-    because the queue was full, each one counted when it is dropped), ``got`` and
-    ``max_depth``.
+    because the queue was full, or skipped by ``get(newest=True)``, each one counted when it
+    is dropped), ``skipped`` (those of ``get(newest=True)``), ``got`` and ``max_depth``.
     """
 
     def __init__(self, maxsize: int = 2):
@@ -70,6 +70,7 @@ class FrameQueue:
         self.dropped_indices: list[int] = []
         self.got = 0
         self.max_depth = 0
+        self.skipped = 0
 
     def put(self, item: QueuedFrame) -> int:
         """Add a frame; drop the oldest first if the queue is full. Returns the frames dropped
@@ -93,14 +94,21 @@ class FrameQueue:
             self._cond.notify()
             return dropped
 
-    def get(self, timeout_s: float | None = None) -> tuple[QueuedFrame, int] | None:
+    def get(self, timeout_s: float | None = None, *, newest: bool = False
+            ) -> tuple[QueuedFrame, int] | None:
         """The oldest frame held and the frames dropped so far; None when the queue is closed
-        and empty, or after ``timeout_s`` s without a frame."""
+        and empty, or after ``timeout_s`` s without a frame. ``newest``: the newest frame
+        instead, the older ones held dropped (counted in ``dropped`` and ``skipped``)."""
         with self._cond:
             if not self._cond.wait_for(lambda: self._items or self._closed, timeout=timeout_s):
                 return None
             if not self._items:
                 return None
+            while newest and len(self._items) > 1:
+                old = self._items.popleft()
+                self.dropped += 1
+                self.skipped += 1
+                self.dropped_indices.append(old.index)
             self.got += 1
             return self._items.popleft(), self.dropped
 
@@ -115,10 +123,10 @@ class FrameQueue:
             return len(self._items)
 
     def stats(self) -> dict[str, int]:
-        """put, dropped, got, max_depth, maxsize."""
+        """put, dropped, skipped, got, max_depth, maxsize."""
         with self._cond:
-            return {"put": self.put_count, "dropped": self.dropped, "got": self.got,
-                    "max_depth": self.max_depth, "maxsize": self.maxsize}
+            return {"put": self.put_count, "dropped": self.dropped, "skipped": self.skipped,
+                    "got": self.got, "max_depth": self.max_depth, "maxsize": self.maxsize}
 
 
 class PacedSource:
@@ -184,7 +192,10 @@ def run_live(queue: FrameQueue, tracker: Tracker, *, publishers: Sequence[Any] =
     Each record gets ``seq`` (0, 1, 2, ... without gaps: the records of this loop),
     ``frames_dropped`` (the queue's drop count when the frame was taken) and ``t_s`` = the
     frame's arrival (Unix time, s), so that a client computes its latency as its own clock
-    minus ``t_s`` (same host). The interpreter's thread switch interval is
+    minus ``t_s`` (same host). After a frame measured absolutely (mode "acquire" or "reread":
+    tens of ms) the next frame taken is the queue's newest, the older ones it holds dropped
+    and counted (``FrameQueue.get(newest=True)``), so that the loop does not spend frames on
+    a backlog. The interpreter's thread switch interval is
     ``switch_interval_s`` during the loop (:data:`holopose.track.run.SWITCH_INTERVAL_S`; None:
     the process's own). The calling thread runs at Linux ``SCHED_FIFO`` with
     ``realtime_priority`` during the loop (default: the tracker's ``realtime_priority``;
@@ -208,14 +219,20 @@ def _run_live(queue: FrameQueue, tracker: Tracker, publishers: Sequence[Any],
     times: list[float] = []
     first_track = -1
     drops_before_first_track = 0
+    stalled = False
     while True:
-        got = queue.get(timeout_s=5.0)
+        # After an absolute measurement (tens of ms, frames queued meanwhile) the newest
+        # frame: a stale one's pose would reach the controller a frame late and be overtaken
+        # by the next at once, and catching up through it cost a dropped frame just after.
+        got = queue.get(timeout_s=5.0, newest=stalled)
         if got is None:
             break
         item, dropped = got
+        stalled = False
         try:
             pose = tracker.update(item.image, index=item.index, t_s=item.arrival_unix_s)
             record = pose.to_record()
+            stalled = pose.mode in ("acquire", "reread")
             times.append(pose.time_ms)
             if first_track < 0 and pose.mode == "track":
                 first_track = item.index

@@ -18,10 +18,11 @@ from __future__ import annotations
 
 import contextlib
 import os
+import threading
 import warnings
 from typing import Iterator
 
-__all__ = ["check_priority", "set_fifo", "realtime"]
+__all__ = ["check_priority", "set_fifo", "realtime", "fifo_refusal"]
 
 #: Highest priority accepted. The policy's priorities run from 1 to 99; the kernel's threaded
 #: interrupt handlers run at 50, and a tracker above them would delay the camera's own
@@ -85,3 +86,15 @@ def realtime(priority: int | None) -> Iterator[bool]:
                 os.sched_setscheduler(0, before[0], before[1])
             except OSError:
                 pass
+
+
+def fifo_refusal() -> str:
+    """"" where this process may use ``SCHED_FIFO``, else why not; tried on a throwaway
+    thread, so that no thread of the caller's changes policy."""
+    if not hasattr(os, "sched_setscheduler") or not hasattr(os, "SCHED_FIFO"):
+        return "this platform has no SCHED_FIFO (Linux only)"
+    out: list[str] = []
+    probe = threading.Thread(target=lambda: out.append(set_fifo(1)), name="holopose-rt-probe")
+    probe.start()
+    probe.join()
+    return out[0] if out else "the probe thread failed"
