@@ -90,9 +90,8 @@ def realtime(priority: int | None) -> Iterator[bool]:
 
 def fifo_refusal() -> str:
     """"" where this process may use ``SCHED_FIFO``, else why not; tried on a throwaway
-    thread, so that no thread of the caller's changes policy."""
-    if not hasattr(os, "sched_setscheduler") or not hasattr(os, "SCHED_FIFO"):
-        return "this platform has no SCHED_FIFO (Linux only)"
+    thread (:func:`set_fifo`, which also says when the platform has no such policy), so that
+    no thread of the caller's changes policy."""
     out: list[str] = []
     probe = threading.Thread(target=lambda: out.append(set_fifo(1)), name="holopose-rt-probe")
     probe.start()

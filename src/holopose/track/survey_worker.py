@@ -5,7 +5,8 @@ lobes (:meth:`holopose.track.periodcheck.PeriodCheck.survey`, :class:`holopose.t
 ``check_ahead``). On a worker *thread* the two share the interpreter's lock: the survey's many
 small steps and the lobes' many small steps wait on each other, and on the default set-up the
 pair took 8.6-9.9 ms where the lobes alone took 5.5 ms and the survey 4.2 ms (at commit
-913e427; `benchmarks/latency_parts.py` times the parts today). In a child process they share nothing but a memory map:
+913e427; `benchmarks/latency_parts.py` times the parts today). In a child process they share
+nothing but a memory map:
 
 - the parent copies the check's central patch (384 x 384 px on the default set-up, 0.6 MB)
   into the map and writes one JSON line (the predicted pose) on the child's stdin;
