@@ -91,6 +91,7 @@ def main() -> None:
                             "model": rep.dots.get("model"),
                             "focus_sigma_um": setup.pattern.focus_sigma_um,
                             "spherical_rad": setup.aberrations.spherical_rad,
+                            "spherical": rep.spherical,
                             "warnings": list(rep.warnings)})
             print(json.dumps(records[-1]), flush=True)
         for label, setup in setups.items():

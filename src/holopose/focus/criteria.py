@@ -7,7 +7,8 @@ from typing import Callable
 import torch
 
 __all__ = ["CRITERIA", "normalized_variance", "tamura", "gradient_tamura", "gradient_gini",
-           "tenenbaum", "integrated_amplitude", "binary_coherence"]
+           "tenenbaum", "integrated_amplitude", "binary_coherence",
+           "binary_coherence_clipped"]
 
 
 def _flat(x: torch.Tensor) -> torch.Tensor:
@@ -63,7 +64,7 @@ def integrated_amplitude(stack: torch.Tensor) -> torch.Tensor:
     return _flat(stack.abs()).mean(dim=1)
 
 
-def binary_coherence(stack: torch.Tensor) -> torch.Tensor:
+def binary_coherence(stack: torch.Tensor, clip_quantile: float | None = None) -> torch.Tensor:
     """|sum a^2| / sum |a|^2 of the AC field a = u - mean(u): holopose's own criterion.
 
     The megarena target is a two-level object: r = 1 + kappa D with kappa a complex constant and
@@ -73,6 +74,13 @@ def binary_coherence(stack: torch.Tensor) -> torch.Tensor:
     structure, not only for the sharp edges amplitude criteria need. A Talbot self-image
     re-phases only the periodic part of the pattern; the code's missing lines stay dephased, so
     the true focus keeps the highest score. It needs no choice of amplitude or phase contrast.
+
+    ``clip_quantile``: cap each plane's |a| at that quantile of its own |a| (0.9 in
+    :func:`binary_coherence_clipped`). The ratio weighs pixels by |a|^2, so an object of
+    another contrast phase than the dots (dust, a defect: an opaque particle on relief dots has
+    14 times a 0.87-amplitude dot's |a|^2) pulls the focus towards its own; capped, it counts as
+    much as the frame's strongest dot edges. In focus the capped field is still one real map
+    times one phase, so the ratio's maximum stays at the focus of a two-level target.
     """
     # The illumination envelope adds a slow real map with the background's phase, not the
     # dots'; subtracting a local mean over k pixels (several pattern periods) removes it.
@@ -80,7 +88,21 @@ def binary_coherence(stack: torch.Tensor) -> torch.Tensor:
     k = max(3, min(41, (min(a.shape[-2:]) // 8) | 1))
     a = (a[..., k // 2:a.shape[-2] - k // 2, k // 2:a.shape[-1] - k // 2] - _box_mean(a, k))
     a = a.reshape(a.shape[0], -1)
+    if clip_quantile is not None:
+        if not 0.0 < clip_quantile <= 1.0:
+            raise ValueError(f"clip_quantile must be in (0, 1], got {clip_quantile}")
+        mag = a.abs()
+        rank = max(1, min(mag.shape[1], int(round(clip_quantile * mag.shape[1]))))
+        cap = torch.kthvalue(mag, rank, dim=1).values[:, None]
+        a = a * torch.clamp(cap / mag.clamp_min(torch.finfo(mag.dtype).tiny), max=1.0)
     return (a * a).sum(dim=1).abs() / (a.abs() ** 2).sum(dim=1)
+
+
+def binary_coherence_clipped(stack: torch.Tensor) -> torch.Tensor:
+    """:func:`binary_coherence` with each plane's |a| capped at its 90th percentile: robust to
+    dust and defects, at about 1.4 times the cost. :func:`holopose.focus.search.autofocus`
+    refines the binary-coherence focus with it."""
+    return binary_coherence(stack, clip_quantile=0.9)
 
 
 def _box_mean(x: torch.Tensor, k: int) -> torch.Tensor:
@@ -96,6 +118,7 @@ def _box_mean(x: torch.Tensor, k: int) -> torch.Tensor:
 
 CRITERIA: dict[str, Callable[[torch.Tensor], torch.Tensor]] = {
     "binary-coherence": binary_coherence,
+    "binary-coherence-clipped": binary_coherence_clipped,
     "normalized-variance": normalized_variance,
     "tamura": tamura,
     "gradient-tamura": gradient_tamura,

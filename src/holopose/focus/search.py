@@ -57,6 +57,9 @@ class FocusResult:
 #: effects); 0.1 before, which covered 87 % of the seed-2 frames within 2 sigma.
 CLASSICAL_SIGMA_FLOOR_UM = 0.12
 
+#: Criteria whose refinement uses a robust variant (see :func:`autofocus`).
+_REFINE_WITH = {"binary-coherence": "binary-coherence-clipped"}
+
 
 def auto_crop(setup: SetUp, edge: float = 0.1) -> int | None:
     """Smallest fast, even spectrum crop that holds the side band (None if no gain)."""
@@ -142,13 +145,19 @@ def autofocus(hologram: Any, setup: SetUp, *, z_range_um: tuple[float, float] = 
               step_um: float | None = None, criterion: str = "binary-coherence",
               roi: tuple[int, int, int, int] | None = None, crop: int | None | str = "auto",
               tol_um: float = 0.01, dot_model: bool = True, checked: bool = False,
-              sigma: bool = False) -> FocusResult:
+              sigma: bool = False, refine_criterion: str | None = None) -> FocusResult:
     """Find the refocus distance of best focus of a hologram (or of a demodulated Field).
 
     1. Sweep ``z_range_um`` with ``step_um`` (default a quarter of the depth of field) and
        take the plane with the highest ``criterion``.
     2. Golden-section refinement of the criterion within one step either side.
     3. A parabola through five planes around the refined optimum gives the sub-step focus.
+
+    Steps 2 and 3 use ``refine_criterion``; by default the criterion's robust variant where
+    it has one: the clipped binary coherence (:func:`holopose.focus.criteria.
+    binary_coherence_clipped`) for the default. Dust on relief dots pulled the unclipped focus
+    0.18 um below the Talbot Z on average and up to 0.77 um on a frame with one large particle;
+    clipped, 0.05 um and 0.25 um (``benchmarks/z_gap_scatter.py``).
 
     With the default criterion (binary coherence, see :mod:`holopose.focus.criteria`) the
     global maximum of the sweep is the true focus, not a Talbot self-image: a self-image
@@ -203,8 +212,12 @@ def autofocus(hologram: Any, setup: SetUp, *, z_range_um: tuple[float, float] = 
     evaluations = len(sweep)
     k = int(np.argmax(scores))
 
-    z_best, best_score, n = _refine(field, spec, setup, fn, criterion, roi, sweep[k] - step,
-                                    sweep[k] + step, lo, hi, tol_um)
+    # The sweep only has to find the peak's step; the refinement, which sets the focus to a
+    # fraction of it, uses the criterion's robust variant where it has one.
+    criterion_refine = refine_criterion or _REFINE_WITH.get(criterion, criterion)
+    fn = _criterion(criterion_refine)
+    z_best, best_score, n = _refine(field, spec, setup, fn, criterion_refine, roi,
+                                    sweep[k] - step, sweep[k] + step, lo, hi, tol_um)
     evaluations += n
     sigma_z, quads = math.nan, ()
     if sigma:
@@ -213,7 +226,7 @@ def autofocus(hologram: Any, setup: SetUp, *, z_range_um: tuple[float, float] = 
         zq = []
         for qr in (r0, r0 + rh // 2):
             for qc in (c0, c0 + rw // 2):
-                z_q, _, n = _refine(field, spec, setup, fn, criterion,
+                z_q, _, n = _refine(field, spec, setup, fn, criterion_refine,
                                     (qr, qc, rh // 2, rw // 2), z_best - half, z_best + half,
                                     lo, hi, max(tol_um, 0.02))
                 zq.append(z_q)
