@@ -27,8 +27,9 @@ class FocusResult:
 
     Attributes:
         z_um: the refocus distance of best focus, um.
-        score: criterion value there.
-        criterion: the criterion's name.
+        score: the refinement's criterion value there (for the default, the clipped binary
+            coherence; ``sweep_scores`` are the sweep criterion's).
+        criterion: the criterion's name (the sweep's).
         sweep_z_um, sweep_scores: the coarse sweep (for plots).
         evaluations: number of refocused planes computed.
         time_ms: wall time, ms.
