@@ -93,8 +93,14 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--only", nargs="*", default=None, help="variants to run")
     ap.add_argument("--classical", action="store_true", help="also the classical Z (slow)")
+    ap.add_argument("--classical-floor-um", type=float, default=None,
+                    help="try another floor of the classical sigma (holopose.focus.search."
+                         "CLASSICAL_SIGMA_FLOOR_UM) for this run, um")
     ap.add_argument("--out", default="z_coverage.json")
     args = ap.parse_args()
+    if args.classical_floor_um is not None:
+        import holopose.focus.search as search
+        search.CLASSICAL_SIGMA_FLOOR_UM = args.classical_floor_um
     base = hp.SetUp.default()
     records = []
     for name in VARIANTS:

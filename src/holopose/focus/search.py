@@ -57,8 +57,9 @@ class FocusResult:
 #: from Z's definition on average, 0.12 um RMS (benchmarks/z_coverage.py --classical --seed 1,
 #: effects); 0.1 before, which covered 87 % of the seed-2 frames within 2 sigma. That offset was
 #: the dust's pull on relief dots: with the clipped refinement it is 0.017 um RMS on the same
-#: frames (0.033 um on seed 3's). The floor is kept, conservative, until the quadrants' own
-#: spread is checked as a sigma without it.
+#: frames (0.033 um on seed 3's). The floor is kept, conservative: set to that 0.017 um, it
+#: covered 83 % of a fresh seed's frames within 2 sigma (seed 4, 30 frames; the quadrants'
+#: spread does not carry the criterion's offset).
 CLASSICAL_SIGMA_FLOOR_UM = 0.12
 
 #: Criteria whose refinement uses a robust variant (see :func:`autofocus`).
