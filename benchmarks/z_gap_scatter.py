@@ -11,8 +11,9 @@ and sloped edges, 1 rad of spherical aberration, astigmatism, envelope, dust), `
 frames each at random poses (Z in 60..150 um, the real tilt), each measured with the very
 set-up that simulated it. Classical minus Talbot is then the gap's systematic error, which the
 fitted spherical aberration, and so Z's definition, inherit (about 1.2 um of Talbot Z per um of
-gap on the reference set-up). It is given for the whole frame's classical Z and for the median
-of its four quadrants' foci, which is what the fit uses.
+gap on the reference set-up). The classical Z is measured as the fit measures it: the whole
+frame's, within 10 um of the Talbot Z. `autofocus(refine_criterion="binary-coherence")` in
+place of the default gives the gap before the dust fix.
 
 Use a seed other than the benchmark that checks the calibration (`dot_calibration.py` uses
 seed 1) so the constant is not tuned on its test frames.
@@ -28,7 +29,6 @@ import numpy as np
 import holopose as hp
 from holopose.focus.search import autofocus
 from holopose.pattern.lobes import LobeMeter
-from holopose.pose.calibrate import _z_disagreement
 
 from dot_calibration import _pose, instruments
 
@@ -51,24 +51,21 @@ def main() -> None:
             pose = _pose(rng, length, float(rng.uniform(60, 150)))
             holo = hp.simulate_hologram(inst, pose, seed=1000 + k)
             lm = LobeMeter(inst, tuple(holo.shape)).measure(holo, z_prior_um=pose.z_um)
+            # as calibrate's fit measures it (holopose.pose.calibrate._z_disagreement)
             zc = autofocus(holo, inst, z_range_um=(lm.z_um - 10.0, lm.z_um + 10.0)).z_um
             rec = {"instrument": name, "z_true": pose.z_um, "talbot_err": lm.z_um - pose.z_um,
-                   "classical_err": zc - pose.z_um, "gap_frame": zc - lm.z_um,
-                   # what calibrate's fit uses: the median of the quadrants' classical foci
-                   "gap": _z_disagreement([holo], inst, [pose.z_um])}
+                   "classical_err": zc - pose.z_um, "gap": zc - lm.z_um}
             records.append(rec)
             print(json.dumps(rec), flush=True)
     with open(args.out, "w") as fh:
         json.dump(records, fh, indent=1)
-    for key, what in (("gap_frame", "whole frame"), ("gap", "median of the quadrants")):
-        gaps = np.array([r[key] for r in records])
-        per = {n: float(np.mean([r[key] for r in records if r["instrument"] == n]))
-               for n in dict.fromkeys(r["instrument"] for r in records)}
-        print(f"classical ({what}) - Talbot with the true set-up, {len(gaps)} frames: mean "
-              f"{gaps.mean():+.3f} um, RMS {math.sqrt(float(np.mean(gaps ** 2))):.3f} um, max "
-              f"|gap| {np.abs(gaps).max():.3f} um")
-        print("  mean per instrument (um): "
-              + ", ".join(f"{n} {v:+.3f}" for n, v in per.items()))
+    gaps = np.array([r["gap"] for r in records])
+    per = {n: float(np.mean([r["gap"] for r in records if r["instrument"] == n]))
+           for n in dict.fromkeys(r["instrument"] for r in records)}
+    print(f"classical - Talbot with the true set-up, {len(gaps)} frames: mean {gaps.mean():+.3f} "
+          f"um, RMS {math.sqrt(float(np.mean(gaps ** 2))):.3f} um, max |gap| "
+          f"{np.abs(gaps).max():.3f} um")
+    print("mean per instrument (um): " + ", ".join(f"{n} {v:+.3f}" for n, v in per.items()))
 
 
 if __name__ == "__main__":

@@ -187,7 +187,11 @@ def autofocus(hologram: Any, setup: SetUp, *, z_range_um: tuple[float, float] = 
     there (a shifted paraboloid is the paraboloid plus a ramp).
     """
     t0 = time.perf_counter()
-    fn = _criterion(criterion)
+    _criterion(criterion)  # both names checked before any work
+    # The sweep only has to find the peak's step; the refinement, which sets the focus to a
+    # fraction of it, uses the criterion's robust variant where it has one.
+    criterion_refine = refine_criterion or _REFINE_WITH.get(criterion, criterion)
+    fn = _criterion(criterion_refine)
     lo, hi = (float(z) for z in z_range_um)
     if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
         raise ValueError(f"z_range_um must be (min, max) with min < max, got {z_range_um}")
@@ -217,10 +221,6 @@ def autofocus(hologram: Any, setup: SetUp, *, z_range_um: tuple[float, float] = 
     evaluations = len(sweep)
     k = int(np.argmax(scores))
 
-    # The sweep only has to find the peak's step; the refinement, which sets the focus to a
-    # fraction of it, uses the criterion's robust variant where it has one.
-    criterion_refine = refine_criterion or _REFINE_WITH.get(criterion, criterion)
-    fn = _criterion(criterion_refine)
     z_best, best_score, n = _refine(field, spec, setup, fn, criterion_refine, roi,
                                     sweep[k] - step, sweep[k] + step, lo, hi, tol_um)
     evaluations += n

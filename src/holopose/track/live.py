@@ -84,9 +84,7 @@ class FrameQueue:
                 raise RuntimeError("the frame queue is closed")
             dropped = 0
             while len(self._items) >= self.maxsize:
-                old = self._items.popleft()
-                self.dropped += 1
-                self.dropped_indices.append(old.index)
+                self._drop_oldest()
                 dropped += 1
             self._items.append(item)
             self.put_count += 1
@@ -105,12 +103,15 @@ class FrameQueue:
             if not self._items:
                 return None
             while newest and len(self._items) > 1:
-                old = self._items.popleft()
-                self.dropped += 1
+                self._drop_oldest()
                 self.skipped += 1
-                self.dropped_indices.append(old.index)
             self.got += 1
             return self._items.popleft(), self.dropped
+
+    def _drop_oldest(self) -> None:
+        """Drop the oldest frame held and count it (the lock held)."""
+        self.dropped_indices.append(self._items.popleft().index)
+        self.dropped += 1
 
     def close(self) -> None:
         """No more frames: ``get`` returns what is held, then None."""
